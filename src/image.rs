@@ -1,0 +1,93 @@
+//! Flat, row-major image buffers shared by every stage. Knows nothing of files or OpenCV.
+
+/// Linear RGB radiance image, interleaved `[r, g, b]` per pixel, rows top to bottom.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RgbImage {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// `width * height` pixels, row-major, row 0 at the top.
+    pub pixels: Vec<[f32; 3]>,
+}
+
+impl RgbImage {
+    /// A black image of the given size.
+    pub fn new(width: usize, height: usize) -> Self {
+        Self { width, height, pixels: vec![[0.0; 3]; width * height] }
+    }
+
+    /// Wraps a pixel vector; `pixels.len()` must be `width * height`.
+    pub fn from_pixels(width: usize, height: usize, pixels: Vec<[f32; 3]>) -> Self {
+        assert_eq!(pixels.len(), width * height, "pixel count must match the image size");
+        Self { width, height, pixels }
+    }
+
+    /// The pixel at column `x`, row `y`.
+    #[inline]
+    pub fn get(&self, x: usize, y: usize) -> [f32; 3] {
+        self.pixels[y * self.width + x]
+    }
+
+    /// Mutable access to the pixel at column `x`, row `y`.
+    #[inline]
+    pub fn get_mut(&mut self, x: usize, y: usize) -> &mut [f32; 3] {
+        &mut self.pixels[y * self.width + x]
+    }
+
+    /// Copies the rectangle `[x, x+w) x [y, y+h)`; the caller keeps it inside the image.
+    pub fn crop(&self, x: usize, y: usize, w: usize, h: usize) -> Self {
+        let mut out = Self::new(w, h);
+        for row in 0..h {
+            let src = (y + row) * self.width + x;
+            out.pixels[row * w..(row + 1) * w].copy_from_slice(&self.pixels[src..src + w]);
+        }
+        out
+    }
+}
+
+/// Binary region of interest, one `bool` per pixel, same layout as [`RgbImage`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mask {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// `true` where the pixel belongs to the exemplar.
+    pub inside: Vec<bool>,
+}
+
+impl Mask {
+    /// A mask with every pixel set to `value`.
+    pub fn filled(width: usize, height: usize, value: bool) -> Self {
+        Self { width, height, inside: vec![value; width * height] }
+    }
+
+    /// Number of pixels inside the mask.
+    pub fn count(&self) -> usize {
+        self.inside.iter().filter(|&&b| b).count()
+    }
+
+    /// Bounding box `(x, y, w, h)` of the inside pixels, `None` when empty.
+    pub fn bounding_box(&self) -> Option<(usize, usize, usize, usize)> {
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        for y in 0..self.height {
+            for x in 0..self.width {
+                if self.inside[y * self.width + x] {
+                    x0 = x0.min(x);
+                    y0 = y0.min(y);
+                    x1 = x1.max(x);
+                    y1 = y1.max(y);
+                }
+            }
+        }
+        (x0 != usize::MAX).then(|| (x0, y0, x1 - x0 + 1, y1 - y0 + 1))
+    }
+}
+
+/// Luminance of linear Rec.709 RGB (the weights used for every "intensity" in swatch unless a
+/// parameter says otherwise).
+#[inline]
+pub fn luminance(c: [f32; 3]) -> f32 {
+    0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
+}

@@ -1,0 +1,25 @@
+//! swatch: an on-site material capture station. One HDR photo of an object of unknown shape
+//! and an HDR light probe in, a Cook-Torrance BRDF (and later mesostructure) out, following
+//! Lin, Peers and Ghosh, "On-Site Example-Based Material Appearance Acquisition" (EGSR 2019).
+//!
+//! Modules in data-flow order: images and files (`image`, `io`, `cv`), the capture description
+//! (`capture`), the light probe (`probe`), the reflectance model (`brdf`), rendering under the
+//! probe (`render`), the estimator (`estimate`), the material package (`package`) and the
+//! command line (`cli`).
+
+#![deny(unsafe_code)]
+#![warn(missing_docs, missing_debug_implementations)]
+
+pub mod error;
+pub mod image;
+pub mod io;
+pub mod cv;
+pub mod capture;
+pub mod probe;
+pub mod brdf;
+pub mod render;
+pub mod estimate;
+pub mod package;
+pub mod cli;
+
+pub use error::{Error, Result};

@@ -1,0 +1,264 @@
+//! Shading of one surface normal under the probe, seen by the orthographic camera
+//! (view wo = +z, conventions.md): the diffuse convolution Cd and the two Schlick parts of the
+//! specular convolution, so that radiance = rho_d * Cd + rho_s * Cs_A + Cs_B exactly.
+//!
+//! Bright texels are integrated at native resolution, supersampled when the lobe is narrower
+//! than a texel; the smooth residual at the coarsest pyramid level that still resolves the
+//! lobe. Each sample's weight is the BRDF times the cosine times its solid angle.
+
+use super::envmap::{band_solid_angle, Environment, Level};
+use crate::brdf::{beckmann_d, schlick_parts, smith_g1};
+use crate::probe::{direction_of, Probe};
+use glam::Vec3;
+use std::f32::consts::PI;
+
+/// Beckmann lobes are cut where tan(theta_h) = LOBE_CUT * m (D falls below 5e-6 of its peak).
+pub const LOBE_CUT: f32 = 3.5;
+/// Sample spacing in incident direction, as a fraction of m (3 samples per lobe standard deviation).
+pub const SAMPLE_SPACING: f32 = 0.5;
+/// Upper bound on per-axis supersampling of one texel.
+pub const MAX_SUPERSAMPLE: usize = 16;
+/// The diffuse convolution uses the coarsest level whose texels are at most this wide, radians.
+pub const DIFFUSE_TEXEL_ANGLE: f32 = 0.1;
+
+const WO: Vec3 = Vec3::Z;
+
+/// Radiance of one normal for unit parameters: `Cd` (rho_d = 1), `Cs_A` and `Cs_B` (Schlick's
+/// affine parts), each linear RGB in the probe's units.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ShadingBasis {
+    /// Diffuse convolution, per unit diffuse albedo.
+    pub cd: [f32; 3],
+    /// Specular part proportional to rho_s.
+    pub cs_a: [f32; 3],
+    /// Specular part independent of rho_s (the Fresnel tail).
+    pub cs_b: [f32; 3],
+}
+
+impl ShadingBasis {
+    /// Radiance `rho_d * Cd + rho_s * Cs_A + Cs_B`, linear RGB.
+    #[inline]
+    pub fn radiance(&self, rho_d: [f32; 3], rho_s: f32) -> [f32; 3] {
+        std::array::from_fn(|k| rho_d[k] * self.cd[k] + rho_s * self.cs_a[k] + self.cs_b[k])
+    }
+}
+
+/// The probe prepared for shading normals; build once per probe, share across threads.
+#[derive(Clone, Debug)]
+pub struct Integrator {
+    env: Environment,
+    native_cols: usize,
+    native_rows: usize,
+}
+
+/// Everything that depends only on m, prepared once per roughness.
+#[derive(Clone, Debug)]
+pub struct SpecularPlan<'a> {
+    integrator: &'a Integrator,
+    m: f32,
+    cos_cut: f32,
+    /// Maximum angle between incident direction and mirror direction that can contribute.
+    wi_radius: f32,
+    level: usize,
+    supersample: usize,
+    /// Per-texel (half vector, Schlick parts) of the chosen level when it is not supersampled.
+    texel_h: Vec<(Vec3, f32, f32)>,
+    /// Sub-samples of the bright texels: (direction, half vector, solid angle x radiance, fa, fb),
+    /// grouped per texel with the texel's half vector and angular radius for culling.
+    bright: Vec<BrightGroup>,
+}
+
+#[derive(Clone, Debug)]
+struct BrightGroup {
+    h: Vec3,
+    cos_margin: f32,
+    samples: Vec<Sample>,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Sample {
+    wi: Vec3,
+    h: Vec3,
+    /// Solid angle times radiance.
+    power: [f32; 3],
+    fa: f32,
+    fb: f32,
+}
+
+impl Integrator {
+    /// Prepares `probe` for shading.
+    pub fn new(probe: &Probe) -> Self {
+        Self { env: Environment::new(probe), native_cols: probe.width(), native_rows: probe.height() }
+    }
+
+    /// The split probe (bright texels and residual pyramid).
+    pub fn environment(&self) -> &Environment {
+        &self.env
+    }
+
+    /// Diffuse convolution `Cd(n) = (1/pi) * integral L(wi) max(0, n . wi) dwi`, linear RGB.
+    pub fn diffuse(&self, n: Vec3) -> [f32; 3] {
+        let level = self
+            .env
+            .levels
+            .iter()
+            .rev()
+            .find(|l| l.texel_angle <= DIFFUSE_TEXEL_ANGLE)
+            .unwrap_or(&self.env.levels[0]);
+        let mut acc = Vec3::ZERO;
+        for i in 0..level.dir.len() {
+            let c = n.dot(level.dir[i]);
+            if c > 0.0 {
+                acc += Vec3::from(level.radiance[i]) * (c * level.solid_angle[i]);
+            }
+        }
+        let (w, h) = (self.native_cols, self.native_rows);
+        for b in &self.env.bright {
+            let c = n.dot(b.dir);
+            if c > 0.0 {
+                let v0 = b.row as f32 / h as f32;
+                let sa = band_solid_angle(v0, v0 + 1.0 / h as f32, 1.0 / w as f32);
+                acc += Vec3::from(b.radiance) * (c * sa);
+            }
+        }
+        (acc / PI).to_array()
+    }
+
+    /// Prepares the specular convolution for roughness `m` (Beckmann RMS slope).
+    pub fn specular_plan(&self, m: f32) -> SpecularPlan<'_> {
+        let m = m.max(crate::brdf::MIN_ROUGHNESS);
+        let theta_cut = (LOBE_CUT * m).atan();
+        let spacing = SAMPLE_SPACING * m;
+        // Coarsest residual level whose texels resolve the lobe; supersample when even the
+        // native level is too coarse.
+        let level = self.env.levels.iter().rposition(|l| l.texel_angle <= spacing).unwrap_or(0);
+        let lv = &self.env.levels[level];
+        let supersample = ((lv.texel_angle / spacing).ceil() as usize).clamp(1, MAX_SUPERSAMPLE);
+        let texel_h = if supersample == 1 {
+            lv.dir.iter().map(|&wi| half_and_fresnel(wi)).collect()
+        } else {
+            Vec::new()
+        };
+        let (w, h) = (self.native_cols, self.native_rows);
+        let native_angle = 2.0 * PI / w as f32;
+        let s_bright = ((native_angle / spacing).ceil() as usize).clamp(1, MAX_SUPERSAMPLE);
+        let bright = self
+            .env
+            .bright
+            .iter()
+            .map(|b| {
+                let samples = sub_samples(b.col, b.row, w, h, s_bright, self.env.yaw)
+                    .map(|(wi, sa)| {
+                        let (hv, fa, fb) = half_and_fresnel(wi);
+                        Sample { wi, h: hv, power: (Vec3::from(b.radiance) * sa).to_array(), fa, fb }
+                    })
+                    .collect::<Vec<_>>();
+                let (hc, _, _) = half_and_fresnel(b.dir);
+                // Largest angle between the texel's centre half vector and any sub-sample's.
+                let spread = samples.iter().map(|s| s.h.dot(hc).clamp(-1.0, 1.0).acos()).fold(0.0f32, f32::max);
+                let margin = (theta_cut + spread * 1.05 + 1e-4).min(PI);
+                BrightGroup { h: hc, cos_margin: margin.cos(), samples }
+            })
+            .collect();
+        SpecularPlan {
+            integrator: self,
+            m,
+            cos_cut: theta_cut.cos(),
+            wi_radius: (2.2 * theta_cut).min(PI),
+            level,
+            supersample,
+            texel_h,
+            bright,
+        }
+    }
+}
+
+/// Half vector between `wi` and the view +z, and the Schlick parts at `wi . h`.
+#[inline]
+fn half_and_fresnel(wi: Vec3) -> (Vec3, f32, f32) {
+    let h = (wi + WO).normalize_or_zero();
+    let (fa, fb) = schlick_parts(wi.dot(h));
+    (h, fa, fb)
+}
+
+/// Directions and solid angles of an s x s grid of sub-samples of texel (col, row) of a
+/// `w x h` panorama.
+fn sub_samples(col: usize, row: usize, w: usize, h: usize, s: usize, yaw: f32) -> impl Iterator<Item = (Vec3, f32)> {
+    let du = 1.0 / (w * s) as f32;
+    let dv = 1.0 / (h * s) as f32;
+    (0..s * s).map(move |k| {
+        let (i, j) = (k % s, k / s);
+        let u = col as f32 / w as f32 + (i as f32 + 0.5) * du;
+        let v0 = row as f32 / h as f32 + j as f32 * dv;
+        (direction_of(u, v0 + 0.5 * dv, yaw), band_solid_angle(v0, v0 + dv, du))
+    })
+}
+
+impl SpecularPlan<'_> {
+    /// Roughness this plan integrates.
+    pub fn roughness(&self) -> f32 {
+        self.m
+    }
+
+    /// Specular parts `(Cs_A, Cs_B)` for unit normal `n` (camera frame), linear RGB.
+    pub fn eval(&self, n: Vec3) -> ([f32; 3], [f32; 3]) {
+        let ndv = n.z;
+        if ndv <= 1e-4 {
+            return ([0.0; 3], [0.0; 3]);
+        }
+        let g1v = smith_g1(ndv, self.m);
+        let scale = g1v / (4.0 * ndv);
+        let mut a = Vec3::ZERO;
+        let mut b = Vec3::ZERO;
+        let mut add = |wi: Vec3, h: Vec3, power: Vec3, fa: f32, fb: f32| {
+            let ndh = n.dot(h);
+            if ndh <= self.cos_cut {
+                return;
+            }
+            let ndl = n.dot(wi);
+            if ndl <= 0.0 {
+                return;
+            }
+            let w = beckmann_d(ndh, self.m) * smith_g1(ndl, self.m);
+            a += power * (w * fa);
+            b += power * (w * fb);
+        };
+        for g in &self.bright {
+            if n.dot(g.h) <= g.cos_margin {
+                continue;
+            }
+            for s in &g.samples {
+                add(s.wi, s.h, Vec3::from(s.power), s.fa, s.fb);
+            }
+        }
+        let env = &self.integrator.env;
+        let lv: &Level = &env.levels[self.level];
+        let mirror = 2.0 * ndv * n - WO;
+        if self.supersample == 1 {
+            env.for_texels_near(lv, mirror, self.wi_radius, |i| {
+                let (h, fa, fb) = self.texel_h[i];
+                add(lv.dir[i], h, Vec3::from(lv.radiance[i]) * lv.solid_angle[i], fa, fb);
+            });
+        } else {
+            let s = self.supersample;
+            env.for_texels_near(lv, mirror, self.wi_radius, |i| {
+                let l = Vec3::from(lv.radiance[i]);
+                if l == Vec3::ZERO {
+                    return;
+                }
+                let (col, row) = (i % lv.cols, i / lv.cols);
+                for (wi, sa) in sub_samples(col, row, lv.cols, lv.rows, s, env.yaw) {
+                    let (h, fa, fb) = half_and_fresnel(wi);
+                    add(wi, h, l * sa, fa, fb);
+                }
+            });
+        }
+        ((a * scale).to_array(), (b * scale).to_array())
+    }
+
+    /// Full shading basis of normal `n`: the diffuse convolution plus this plan's specular parts.
+    pub fn shade(&self, n: Vec3) -> ShadingBasis {
+        let (cs_a, cs_b) = self.eval(n);
+        ShadingBasis { cd: self.integrator.diffuse(n), cs_a, cs_b }
+    }
+}
