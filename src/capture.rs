@@ -1,1 +1,198 @@
-//! (being written)
+//! `capture.toml` (specs/capture-format.md) parsed strictly: an unknown key or a wrong type is
+//! an error naming the key and the line. Also resolves the files of a capture folder.
+
+use crate::error::{Error, Result};
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The whole capture description.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureSpec {
+    /// `[exemplar]`.
+    #[serde(default)]
+    pub exemplar: ExemplarSpec,
+    /// `[probe]`; its `kind` is the only key without a default.
+    pub probe: ProbeSpec,
+    /// `[chart]`.
+    #[serde(default)]
+    pub chart: ChartSpec,
+    /// `[mesostructure]`: present turns synthesis on.
+    pub mesostructure: Option<MesostructureSpec>,
+    /// `[exposures]`: seconds per bracket file name.
+    #[serde(default)]
+    pub exposures: BTreeMap<String, f64>,
+}
+
+/// `[exemplar]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ExemplarSpec {
+    /// Mask file, relative to the capture folder.
+    #[serde(default = "default_roi")]
+    pub roi: String,
+    /// Region of interest as a polygon in exemplar pixels instead of a mask.
+    pub polygon: Option<Vec<[f64; 2]>>,
+    /// Window of front-facing pixels `[x, y, w, h]` for the diffuse initialisation.
+    pub frontal: Option<[u32; 4]>,
+}
+
+fn default_roi() -> String {
+    "mask.png".into()
+}
+
+impl Default for ExemplarSpec {
+    fn default() -> Self {
+        Self { roi: default_roi(), polygon: None, frontal: None }
+    }
+}
+
+/// Kind of light probe.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum ProbeKind {
+    /// Equirectangular panorama.
+    Equirect,
+    /// Photograph of a chrome ball.
+    Mirrorball,
+}
+
+/// `[probe]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ProbeSpec {
+    /// Equirect or mirror ball.
+    pub kind: ProbeKind,
+    /// Panorama longitude of the camera's viewing direction, degrees (equirect only).
+    #[serde(default)]
+    pub yaw_deg: f32,
+    /// Ball image circle `[cx, cy, r]`, probe pixels (mirror ball only).
+    pub circle: Option<[f32; 3]>,
+    /// Reflectance of the ball (mirror ball only).
+    #[serde(default = "one")]
+    pub ball_reflectance: f32,
+}
+
+fn one() -> f32 {
+    1.0
+}
+
+/// `[chart]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ChartSpec {
+    /// Find a ColorChecker in the exemplar photo.
+    #[serde(default = "yes")]
+    pub detect: bool,
+    /// The chart's outer corners, dark skin patch first, clockwise.
+    pub corners: Option<[[f32; 2]; 4]>,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for ChartSpec {
+    fn default() -> Self {
+        Self { detect: true, corners: None }
+    }
+}
+
+/// `[mesostructure]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MesostructureSpec {
+    /// Flat, front-facing patch `[x, y, w, h]` with a strong highlight.
+    pub master_tile: [u32; 4],
+    /// Name of a mesostructure exemplar shipped in calib/.
+    pub exemplar: String,
+}
+
+impl CaptureSpec {
+    /// Parses capture.toml text; `path` names the file in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self> {
+        let spec: Self = toml::from_str(text).map_err(|e| Error::invalid(path, toml_message(text, &e)))?;
+        spec.validate(path)?;
+        Ok(spec)
+    }
+
+    /// Reads and parses `path`.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, "reading the capture description", e))?;
+        Self::parse(&text, path)
+    }
+
+    fn validate(&self, path: &Path) -> Result<()> {
+        if self.probe.kind == ProbeKind::Mirrorball {
+            match self.probe.circle {
+                None => return Err(Error::invalid(path, "[probe] kind = \"mirrorball\" needs circle = [cx, cy, r]")),
+                Some([_, _, r]) if !(r > 0.0) => {
+                    return Err(Error::invalid(path, format!("[probe] circle radius must be positive, got {r}")))
+                }
+                _ => {}
+            }
+        }
+        if !(self.probe.ball_reflectance > 0.0 && self.probe.ball_reflectance <= 1.0) {
+            return Err(Error::invalid(
+                path,
+                format!("[probe] ball_reflectance must be in (0, 1], got {}", self.probe.ball_reflectance),
+            ));
+        }
+        if let Some([_, _, w, h]) = self.exemplar.frontal {
+            if w == 0 || h == 0 {
+                return Err(Error::invalid(path, "[exemplar] frontal window must have a positive width and height"));
+            }
+        }
+        for (name, t) in &self.exposures {
+            if !(t.is_finite() && *t > 0.0) {
+                return Err(Error::invalid(path, format!("[exposures] \"{name}\" = {t}: exposure times must be positive seconds")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// toml's message with the line number spelled out.
+fn toml_message(text: &str, e: &toml::de::Error) -> String {
+    let msg = e.message().to_string();
+    match e.span() {
+        Some(span) => {
+            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+            format!("line {line}: {msg}")
+        }
+        None => msg,
+    }
+}
+
+/// The files of a capture folder holding merged HDR inputs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CaptureFiles {
+    /// Merged exemplar photo (.exr or .hdr).
+    pub exemplar: PathBuf,
+    /// Merged probe (.exr or .hdr).
+    pub probe: PathBuf,
+    /// Mask.
+    pub mask: PathBuf,
+}
+
+/// Finds `exemplar.exr|.hdr`, `probe.exr|.hdr` and the ROI mask of a capture folder.
+pub fn merged_files(dir: &Path, spec: &CaptureSpec) -> Result<CaptureFiles> {
+    let find = |stem: &str| -> Result<PathBuf> {
+        ["exr", "hdr"]
+            .iter()
+            .map(|ext| dir.join(format!("{stem}.{ext}")))
+            .find(|p| p.is_file())
+            .ok_or_else(|| {
+                Error::invalid(dir, format!("no {stem}.exr or {stem}.hdr in the capture folder (bracketed {stem}/ folders need `swatch process`)"))
+            })
+    };
+    if spec.exemplar.polygon.is_some() {
+        return Err(Error::invalid(dir.join("capture.toml"), "[exemplar] polygon is not supported yet: give roi = \"mask.png\""));
+    }
+    let mask = dir.join(&spec.exemplar.roi);
+    if !mask.is_file() {
+        return Err(Error::invalid(&mask, "the region-of-interest mask named by [exemplar] roi does not exist"));
+    }
+    Ok(CaptureFiles { exemplar: find("exemplar")?, probe: find("probe")?, mask })
+}

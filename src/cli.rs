@@ -1,1 +1,234 @@
-//! (being written)
+//! The command line: `swatch estimate` and `swatch render`. Parses, resolves inputs, calls the
+//! stages and prints one summary line; no algorithm lives here.
+
+use crate::capture::{merged_files, CaptureSpec, ProbeKind};
+use crate::error::{Error, Result};
+use crate::estimate::{self, EstimatorSettings, Frontal, Method, Speed};
+use crate::image::Mask;
+use crate::io;
+use crate::package::{self, MaterialJson, WhiteBalance};
+use crate::probe::{load_probe, ProbeLayout};
+use crate::render::shapes::{render_shape, Shape};
+use crate::render::Integrator;
+use clap::{Args, Parser, Subcommand};
+use std::path::{Path, PathBuf};
+
+/// swatch: shape-agnostic material capture from one HDR photo and a light probe.
+#[derive(Debug, Parser)]
+#[command(name = "swatch", version, about)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Estimate a BRDF from a merged HDR photo, its mask and a probe.
+    Estimate(EstimateArgs),
+    /// Render a material under a probe on a test shape.
+    Render(RenderArgs),
+}
+
+/// `swatch estimate`.
+#[derive(Debug, Args)]
+pub struct EstimateArgs {
+    /// A capture folder holding exemplar.exr|.hdr, mask.png, probe.exr|.hdr and capture.toml.
+    pub capture: Option<PathBuf>,
+    /// HDR photo of the exemplar (.exr or .hdr).
+    #[arg(long, conflicts_with = "capture")]
+    pub photo: Option<PathBuf>,
+    /// Region-of-interest mask (white = exemplar).
+    #[arg(long, conflicts_with = "capture")]
+    pub mask: Option<PathBuf>,
+    /// Equirectangular HDR light probe.
+    #[arg(long, conflicts_with = "capture")]
+    pub probe: Option<PathBuf>,
+    /// Probe yaw in degrees (conventions.md).
+    #[arg(long, default_value_t = 0.0, conflicts_with = "capture")]
+    pub yaw: f32,
+    /// Window of front-facing pixels X,Y,W,H for the diffuse initialisation.
+    #[arg(long, value_parser = parse_rect)]
+    pub frontal: Option<[u32; 4]>,
+    /// Output folder (default: ./out/<capture name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Estimator.
+    #[arg(long, value_enum, default_value_t = Method::Robust)]
+    pub method: Method,
+    /// Speed setting.
+    #[arg(long, value_enum, default_value_t = Speed::Default)]
+    pub speed: Speed,
+}
+
+/// `swatch render`.
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    /// material.json whose `brdf` is rendered.
+    #[arg(long)]
+    pub material: PathBuf,
+    /// Equirectangular HDR light probe.
+    #[arg(long)]
+    pub probe: PathBuf,
+    /// Probe yaw in degrees.
+    #[arg(long, default_value_t = 0.0)]
+    pub yaw: f32,
+    /// sphere, ellipsoid or box.
+    #[arg(long, default_value = "sphere")]
+    pub shape: String,
+    /// Image size in pixels (square).
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Output EXR.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the shape's mask here.
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+}
+
+fn parse_rect(s: &str) -> std::result::Result<[u32; 4], String> {
+    let v: Vec<u32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<u32>().map_err(|e| format!("{p:?}: {e}")))
+        .collect::<std::result::Result<_, _>>()?;
+    <[u32; 4]>::try_from(v).map_err(|_| "expected X,Y,W,H".to_string())
+}
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Estimate(a) => run_estimate(a),
+        Command::Render(a) => run_render(a),
+    }
+}
+
+/// The resolved inputs of one estimate.
+struct Inputs {
+    name: String,
+    photo: PathBuf,
+    mask: PathBuf,
+    probe: PathBuf,
+    layout: ProbeLayout,
+    frontal: Option<[u32; 4]>,
+}
+
+fn resolve(a: &EstimateArgs) -> Result<Inputs> {
+    if let Some(dir) = &a.capture {
+        let toml = dir.join("capture.toml");
+        let spec = CaptureSpec::load(&toml)?;
+        let files = merged_files(dir, &spec)?;
+        let layout = match spec.probe.kind {
+            ProbeKind::Equirect => ProbeLayout::Equirect { yaw_deg: spec.probe.yaw_deg },
+            ProbeKind::Mirrorball => ProbeLayout::MirrorBall {
+                circle: spec.probe.circle.unwrap_or([0.0; 3]),
+                reflectance: spec.probe.ball_reflectance,
+            },
+        };
+        let name = dir
+            .canonicalize()
+            .ok()
+            .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+            .unwrap_or_else(|| "capture".into());
+        return Ok(Inputs {
+            name,
+            photo: files.exemplar,
+            mask: files.mask,
+            probe: files.probe,
+            layout,
+            frontal: a.frontal.or(spec.exemplar.frontal),
+        });
+    }
+    let need = |p: &Option<PathBuf>, flag: &str| {
+        p.clone().ok_or_else(|| Error::Usage(format!("give a capture folder, or --photo, --mask and --probe (missing {flag})")))
+    };
+    let photo = need(&a.photo, "--photo")?;
+    let name = photo.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "capture".into());
+    Ok(Inputs {
+        name,
+        photo,
+        mask: need(&a.mask, "--mask")?,
+        probe: need(&a.probe, "--probe")?,
+        layout: ProbeLayout::Equirect { yaw_deg: a.yaw },
+        frontal: a.frontal,
+    })
+}
+
+fn run_estimate(a: EstimateArgs) -> Result<()> {
+    let inputs = resolve(&a)?;
+    let out = a.out.clone().unwrap_or_else(|| Path::new("out").join(&inputs.name));
+    let t0 = std::time::Instant::now();
+    let photo = io::read_radiance(&inputs.photo)?;
+    let mask = io::read_mask(&inputs.mask)?;
+    if (photo.width, photo.height) != (mask.width, mask.height) {
+        return Err(Error::invalid(
+            &inputs.mask,
+            format!("the mask is {}x{} but the photo {} is {}x{}", mask.width, mask.height, inputs.photo.display(), photo.width, photo.height),
+        ));
+    }
+    let (probe, probe_warnings) = load_probe(&inputs.probe, inputs.layout)?;
+    let read_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let integrator = Integrator::new(&probe);
+    let settings = EstimatorSettings::preset(a.method, a.speed);
+    let frontal = inputs.frontal.map(|[x, y, w, h]| Frontal { x: x as usize, y: y as usize, w: w as usize, h: h as usize });
+    let mut est = estimate::estimate(&photo, &mask, frontal, &integrator, &settings, &inputs.photo)?;
+    est.timings_ms.insert("read".into(), read_ms);
+    let t = std::time::Instant::now();
+    let size = preview_size(&mask);
+    let (sphere, sphere_mask) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
+    let _ = sphere_mask;
+    est.timings_ms.insert("preview".into(), t.elapsed().as_secs_f64() * 1e3);
+    let wb = WhiteBalance { source: "none", gains: [1.0; 3] };
+    let json = MaterialJson::new(&inputs.name, &est, &settings, wb, &probe_warnings);
+    package::write_package(&out, |dir| {
+        package::write_json(dir, "material.json", &json)?;
+        package::write_renders(dir, &sphere, &photo, &mask)
+    })?;
+    let b = &est.brdf;
+    let nw = json.diagnostics.warnings.len();
+    println!(
+        "{}: diffuse_albedo [{:.4}, {:.4}, {:.4}] specular_albedo {:.4} roughness {:.4} ({:?}, {} ms, {} warning{}) -> {}",
+        inputs.name,
+        b.diffuse_albedo[0],
+        b.diffuse_albedo[1],
+        b.diffuse_albedo[2],
+        b.specular_albedo,
+        b.roughness,
+        a.method,
+        est.timings_ms.get("total").copied().unwrap_or(0.0).round(),
+        nw,
+        if nw == 1 { "" } else { "s" },
+        out.display()
+    );
+    for w in &json.diagnostics.warnings {
+        eprintln!("warning: {w}");
+    }
+    Ok(())
+}
+
+/// Sphere preview size: the mask's bounding-box height, within [64, 512].
+fn preview_size(mask: &Mask) -> usize {
+    mask.bounding_box().map(|(_, _, _, h)| h).unwrap_or(256).clamp(64, 512)
+}
+
+fn run_render(a: RenderArgs) -> Result<()> {
+    let brdf = package::read_brdf(&a.material)?;
+    let shape = Shape::named(&a.shape)
+        .ok_or_else(|| Error::Usage(format!("unknown shape {:?}: use sphere, ellipsoid or box", a.shape)))?;
+    if a.size == 0 || a.size > 8192 {
+        return Err(Error::Usage(format!("--size must be in 1..=8192, got {}", a.size)));
+    }
+    let (probe, warnings) = load_probe(&a.probe, ProbeLayout::Equirect { yaw_deg: a.yaw })?;
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
+    let integrator = Integrator::new(&probe);
+    let (img, mask) = render_shape(&integrator, &brdf, &shape, a.size);
+    io::write_exr(&a.out, &img)?;
+    if let Some(m) = &a.mask {
+        io::write_mask_png(m, &mask)?;
+    }
+    println!("rendered {} {}x{} -> {}", a.shape, a.size, a.size, a.out.display());
+    Ok(())
+}

@@ -1,1 +1,225 @@
-//! (being written)
+//! The material package (specs/capture-format.md): `material.json` (schema
+//! "swatch.material/1"), `sphere.exr` and `preview.png`, written into a staging folder that is
+//! renamed into place only when complete, so a package appears whole or not at all.
+
+use crate::brdf::Brdf;
+use crate::error::{Error, Result};
+use crate::estimate::{Estimate, EstimatorSettings};
+use crate::image::{luminance, Mask, RgbImage};
+use crate::io;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Schema identifier of material.json.
+pub const SCHEMA: &str = "swatch.material/1";
+
+/// material.json, field for field as in capture-format.md, plus swatch's additions.
+#[derive(Debug, Serialize)]
+pub struct MaterialJson<'a> {
+    /// Always [`SCHEMA`].
+    pub schema: &'static str,
+    /// Capture name.
+    pub capture: String,
+    /// The estimate.
+    pub brdf: BrdfJson,
+    /// White balance applied before estimation.
+    pub white_balance: WhiteBalance,
+    /// Loss curve, warnings and the estimator's state.
+    pub diagnostics: Diagnostics<'a>,
+    /// Milliseconds per stage.
+    pub timings_ms: BTreeMap<String, f64>,
+    /// Every setting the estimator ran with (the paper's open choices included).
+    pub estimator: &'a EstimatorSettings,
+    /// Which program wrote this.
+    pub software: Software,
+}
+
+/// `brdf` of material.json.
+#[derive(Debug, Serialize)]
+pub struct BrdfJson {
+    /// Always "cook-torrance-beckmann-schlick".
+    pub model: &'static str,
+    /// rho_d, linear RGB.
+    pub diffuse_albedo: [f32; 3],
+    /// rho_s (Schlick F0).
+    pub specular_albedo: f32,
+    /// Beckmann RMS slope m.
+    pub roughness: f32,
+}
+
+/// `white_balance` of material.json.
+#[derive(Clone, Debug, Serialize)]
+pub struct WhiteBalance {
+    /// "chart" or "none".
+    pub source: &'static str,
+    /// Per-channel gains applied to exemplar and probe.
+    pub gains: [f32; 3],
+}
+
+/// `diagnostics` of material.json.
+#[derive(Debug, Serialize)]
+pub struct Diagnostics<'a> {
+    /// `[m, loss]` per roughness evaluated.
+    pub profile_loss: &'a [[f32; 2]],
+    /// Advice for the photographer.
+    pub warnings: Vec<String>,
+    /// Optimiser iterations, all fits together.
+    pub iterations: usize,
+    /// Whether a highlight was found (no specular search otherwise).
+    pub highlight_observed: bool,
+    /// Starting diffuse albedo.
+    pub diffuse_init: [f32; 3],
+    /// "frontal" or "automatic".
+    pub diffuse_init_strategy: &'a str,
+    /// Noise level of the prepared photo, sqrt-radiance units.
+    pub noise_sqrt: f32,
+    /// Pixels used after halving.
+    pub photo_pixels: usize,
+}
+
+/// `software` of material.json.
+#[derive(Debug, Serialize)]
+pub struct Software {
+    /// "swatch".
+    pub name: &'static str,
+    /// Crate version.
+    pub version: &'static str,
+}
+
+impl<'a> MaterialJson<'a> {
+    /// Assembles material.json from an estimate.
+    pub fn new(capture: &str, est: &'a Estimate, settings: &'a EstimatorSettings, wb: WhiteBalance, extra_warnings: &[String]) -> Self {
+        let mut warnings = extra_warnings.to_vec();
+        warnings.extend(est.warnings.iter().cloned());
+        Self {
+            schema: SCHEMA,
+            capture: capture.to_string(),
+            brdf: BrdfJson {
+                model: "cook-torrance-beckmann-schlick",
+                diffuse_albedo: est.brdf.diffuse_albedo,
+                specular_albedo: est.brdf.specular_albedo,
+                roughness: est.brdf.roughness,
+            },
+            white_balance: wb,
+            diagnostics: Diagnostics {
+                profile_loss: &est.profile_loss,
+                warnings,
+                iterations: est.iterations,
+                highlight_observed: est.highlight_observed,
+                diffuse_init: est.diffuse_init,
+                diffuse_init_strategy: &est.diffuse_init_strategy,
+                noise_sqrt: est.noise_sqrt,
+                photo_pixels: est.photo_pixels,
+            },
+            timings_ms: est.timings_ms.clone(),
+            estimator: settings,
+            software: Software { name: "swatch", version: env!("CARGO_PKG_VERSION") },
+        }
+    }
+}
+
+/// Reads the `brdf` block of a material.json.
+pub fn read_brdf(path: &Path) -> Result<Brdf> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, "reading the material", e))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| Error::invalid(path, format!("not valid JSON: {e}")))?;
+    let b = v.get("brdf").ok_or_else(|| Error::invalid(path, "no \"brdf\" object"))?;
+    let brdf: Brdf = serde_json::from_value(b.clone())
+        .map_err(|e| Error::invalid(path, format!("\"brdf\" needs diffuse_albedo, specular_albedo, roughness: {e}")))?;
+    let ok = brdf.diffuse_albedo.iter().all(|x| (0.0..=1.0).contains(x))
+        && (0.0..=1.0).contains(&brdf.specular_albedo)
+        && brdf.roughness.is_finite()
+        && brdf.roughness > 0.0;
+    if !ok {
+        return Err(Error::invalid(path, "albedos must lie in [0, 1] and roughness must be positive"));
+    }
+    Ok(brdf)
+}
+
+/// Exposure that maps the 99th-percentile luminance inside `mask` to 0.8 (preview tone mapping
+/// by exposure only, conventions.md "Colour").
+pub fn preview_exposure(img: &RgbImage, mask: &Mask) -> f32 {
+    let mut l: Vec<f32> = img.pixels.iter().zip(&mask.inside).filter(|(_, &m)| m).map(|(p, _)| luminance(*p)).collect();
+    if l.is_empty() {
+        return 1.0;
+    }
+    l.sort_by(|a, b| a.total_cmp(b));
+    let p99 = l[((l.len() as f32 * 0.99) as usize).min(l.len() - 1)];
+    if p99 > 0.0 && p99.is_finite() {
+        0.8 / p99
+    } else {
+        1.0
+    }
+}
+
+/// Exemplar crop (mask bounding box) beside the sphere, both scaled to `height` rows
+/// (nearest neighbour), on one canvas.
+pub fn side_by_side(crop: &RgbImage, sphere: &RgbImage) -> RgbImage {
+    let h = sphere.height;
+    let cw = (crop.width * h).div_ceil(crop.height.max(1)).max(1);
+    let mut out = RgbImage::new(cw + sphere.width, h);
+    for y in 0..h {
+        let sy = (y * crop.height / h).min(crop.height - 1);
+        for x in 0..cw {
+            let sx = (x * crop.width / cw).min(crop.width - 1);
+            *out.get_mut(x, y) = crop.get(sx, sy);
+        }
+        for x in 0..sphere.width {
+            *out.get_mut(cw + x, y) = sphere.get(x, y);
+        }
+    }
+    out
+}
+
+/// Staging folder beside `dest`: `.<name>.staging-<pid>`.
+fn staging_dir(dest: &Path) -> PathBuf {
+    let name = dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "package".into());
+    dest.with_file_name(format!(".{name}.staging-{}", std::process::id()))
+}
+
+/// Writes a package: `write` fills the staging folder; it is then renamed onto `dest`
+/// (replacing an older package there). On failure the staging folder is removed and `dest`
+/// is left as it was.
+pub fn write_package(dest: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let parent = dest.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, "creating the output folder", e))?;
+    let stage = staging_dir(dest);
+    let _ = std::fs::remove_dir_all(&stage);
+    std::fs::create_dir_all(&stage).map_err(|e| Error::io(&stage, "creating the staging folder", e))?;
+    let result = write(&stage).and_then(|()| {
+        if dest.exists() {
+            let old = dest.with_file_name(format!(
+                ".{}.old-{}",
+                dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+                std::process::id()
+            ));
+            std::fs::rename(dest, &old).map_err(|e| Error::io(dest, "moving the previous package aside", e))?;
+            std::fs::rename(&stage, dest).map_err(|e| Error::io(dest, "renaming the package into place", e))?;
+            let _ = std::fs::remove_dir_all(&old);
+            Ok(())
+        } else {
+            std::fs::rename(&stage, dest).map_err(|e| Error::io(dest, "renaming the package into place", e))
+        }
+    });
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&stage);
+    }
+    result
+}
+
+/// Writes `material.json` into `dir`.
+pub fn write_json(dir: &Path, name: &str, value: &impl Serialize) -> Result<()> {
+    let path = dir.join(name);
+    let text = serde_json::to_string_pretty(value).map_err(|e| Error::invalid(&path, format!("serialising: {e}")))?;
+    std::fs::write(&path, text + "\n").map_err(|e| Error::io(&path, "writing", e))
+}
+
+/// Writes the sphere and the preview of an estimate into `dir`.
+pub fn write_renders(dir: &Path, sphere: &RgbImage, exemplar: &RgbImage, mask: &Mask) -> Result<()> {
+    io::write_exr(&dir.join("sphere.exr"), sphere)?;
+    let exposure = preview_exposure(exemplar, mask);
+    let (x, y, w, h) = mask.bounding_box().unwrap_or((0, 0, exemplar.width, exemplar.height));
+    let preview = side_by_side(&exemplar.crop(x, y, w, h), sphere);
+    io::write_png_srgb(&dir.join("preview.png"), &preview, exposure)
+}

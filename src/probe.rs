@@ -107,3 +107,86 @@ pub fn uv_of(d: Vec3, yaw: f32) -> (f32, f32) {
     let u = (phi / (2.0 * PI) + 0.5).rem_euclid(1.0);
     (u, theta / PI)
 }
+
+/// Unwraps a mirror-ball photograph to a `width x width/2` equirect panorama (conventions.md):
+/// the ball pixel at normalised offset (x, y) from `circle` has normal n = (x, y, sqrt(1-x^2-y^2))
+/// and sees d = i - 2 (i . n) n for view ray i = (0, 0, -1); radiance is divided by
+/// `reflectance`. Directions the ball cannot show (straight behind it) take the nearest rim value.
+pub fn unwrap_mirror_ball(ball: &RgbImage, circle: [f32; 3], reflectance: f32, width: usize) -> RgbImage {
+    let (cx, cy, r) = (circle[0], circle[1], circle[2]);
+    let height = width / 2;
+    let mut out = RgbImage::new(width, height);
+    for row in 0..height {
+        for col in 0..width {
+            let d = direction_of((col as f32 + 0.5) / width as f32, (row as f32 + 0.5) / height as f32, 0.0);
+            // n is the bisector of the reversed view ray (0, 0, 1) and d.
+            let n = (d + Vec3::Z).try_normalize().unwrap_or(Vec3::new(0.0, 1.0, 0.0));
+            let px = cx + n.x * r * 0.999;
+            let py = cy - n.y * r * 0.999;
+            let c = bilinear(ball, px - 0.5, py - 0.5);
+            *out.get_mut(col, row) = c.map(|v| v / reflectance);
+        }
+    }
+    out
+}
+
+/// Bilinear lookup at continuous pixel coordinates (pixel centres at integers), clamped.
+fn bilinear(img: &RgbImage, x: f32, y: f32) -> [f32; 3] {
+    let x = x.clamp(0.0, (img.width - 1) as f32);
+    let y = y.clamp(0.0, (img.height - 1) as f32);
+    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    let (x1, y1) = ((x0 + 1).min(img.width - 1), (y0 + 1).min(img.height - 1));
+    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let (a, b, c, d) = (img.get(x0, y0), img.get(x1, y0), img.get(x0, y1), img.get(x1, y1));
+    std::array::from_fn(|k| (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy)
+}
+
+/// How a probe file is to be read.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ProbeLayout {
+    /// Equirect panorama with the given yaw, degrees.
+    Equirect {
+        /// conventions.md `yaw_deg`.
+        yaw_deg: f32,
+    },
+    /// Mirror-ball photograph.
+    MirrorBall {
+        /// Ball image circle `[cx, cy, r]`, pixels.
+        circle: [f32; 3],
+        /// Ball reflectance.
+        reflectance: f32,
+    },
+}
+
+/// Reads a probe file (.exr or .hdr) in the given layout, validates it and returns it with
+/// warnings describing what was repaired.
+pub fn load_probe(path: &Path, layout: ProbeLayout) -> Result<(Probe, Vec<String>)> {
+    let img = crate::io::read_radiance(path)?;
+    let (img, yaw) = match layout {
+        ProbeLayout::Equirect { yaw_deg } => (img, yaw_deg),
+        ProbeLayout::MirrorBall { circle, reflectance } => {
+            let [cx, cy, r] = circle;
+            if cx - r < -1.0 || cy - r < -1.0 || cx + r > img.width as f32 + 1.0 || cy + r > img.height as f32 + 1.0 {
+                return Err(Error::invalid(
+                    path,
+                    format!("the mirror-ball circle [{cx}, {cy}, {r}] does not fit in the {}x{} image", img.width, img.height),
+                ));
+            }
+            (unwrap_mirror_ball(&img, circle, reflectance, 512), 0.0)
+        }
+    };
+    let (probe, rep) = Probe::from_equirect(img, yaw, path)?;
+    let mut warnings = Vec::new();
+    if rep.negative > 0 {
+        warnings.push(format!(
+            "probe {}: {} negative values (down to {:.3e}, lossy-compression ringing) were clamped to 0",
+            path.display(),
+            rep.negative,
+            rep.most_negative
+        ));
+    }
+    if rep.non_finite > 0 {
+        warnings.push(format!("probe {}: {} NaN or infinite values were set to 0", path.display(), rep.non_finite));
+    }
+    Ok((probe, warnings))
+}

@@ -1,1 +1,7 @@
+//! One integration test binary (one link step with OpenCV): a module per area.
 
+mod util;
+
+mod cv;
+mod io;
+mod render;

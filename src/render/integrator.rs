@@ -14,8 +14,12 @@ use std::f32::consts::PI;
 
 /// Beckmann lobes are cut where tan(theta_h) = LOBE_CUT * m (D falls below 5e-6 of its peak).
 pub const LOBE_CUT: f32 = 3.5;
-/// Sample spacing in incident direction, as a fraction of m (3 samples per lobe standard deviation).
+/// Sample spacing for bright texels in incident direction, as a fraction of m (about 3 samples
+/// per lobe standard deviation, which is sqrt(2) m in incident direction).
 pub const SAMPLE_SPACING: f32 = 0.5;
+/// Texel width for the smooth residual, as a fraction of m (about 1.4 samples per standard
+/// deviation: enough for a band-limited integrand, checked against brute force in the tests).
+pub const RESIDUAL_SPACING: f32 = 1.0;
 /// Upper bound on per-axis supersampling of one texel.
 pub const MAX_SUPERSAMPLE: usize = 16;
 /// The diffuse convolution uses the coarsest level whose texels are at most this wide, radians.
@@ -129,11 +133,14 @@ impl Integrator {
         let m = m.max(crate::brdf::MIN_ROUGHNESS);
         let theta_cut = (LOBE_CUT * m).atan();
         let spacing = SAMPLE_SPACING * m;
+        let residual_spacing = RESIDUAL_SPACING * m;
         // Coarsest residual level whose texels resolve the lobe; supersample when even the
         // native level is too coarse.
-        let level = self.env.levels.iter().rposition(|l| l.texel_angle <= spacing).unwrap_or(0);
+        // Never coarser than the diffuse level: wide lobes reach the horizon, where coarse texels
+        // straddling it are integrated poorly.
+        let level = self.env.levels.iter().rposition(|l| l.texel_angle <= residual_spacing.min(DIFFUSE_TEXEL_ANGLE)).unwrap_or(0);
         let lv = &self.env.levels[level];
-        let supersample = ((lv.texel_angle / spacing).ceil() as usize).clamp(1, MAX_SUPERSAMPLE);
+        let supersample = ((lv.texel_angle / residual_spacing).ceil() as usize).clamp(1, MAX_SUPERSAMPLE);
         let texel_h = if supersample == 1 {
             lv.dir.iter().map(|&wi| half_and_fresnel(wi)).collect()
         } else {

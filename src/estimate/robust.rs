@@ -1,0 +1,471 @@
+//! swatch's default estimator. It keeps the paper's premise (one photo, the shape never
+//! recovered, the photo's colours compared only with the colours of analysis spheres rendered
+//! under the probe) and replaces the fragile parts of the literal recipe
+//! (estimator-findings.md) with a containment fit:
+//!
+//! * Every photo colour of a convex object is produced by some normal, so the photo's colours
+//!   lie on the sphere's 2-D colour surface. The forward term is a Huber penalty on the distance
+//!   from each photo colour to the nearest sphere colour (point-to-plane on the colour surface
+//!   plus a little point-to-point), in sqrt-radiance space, where shot noise is uniform, and in
+//!   units of the photo's own noise level.
+//! * A convex object also shows every front-facing normal, so the reverse term penalises sphere
+//!   colours (normals within `reverse_max_angle_deg` of the view) that no photo colour is near.
+//!   It stops the fit from preferring a surface that merely sweeps more volume (the upward
+//!   rho_s bias of a one-sided fit with weak specular).
+//! * Radiance is affine in (rho_d, rho_s), so Gauss-Newton with exact Jacobians converges in
+//!   a few iterations; roughness is searched on a log grid and refined continuously by golden
+//!   section, rendering the sphere at each trial value (no interpolation between grid values).
+
+use super::FitSample;
+use crate::image::luminance;
+use crate::render::{diffuse_basis, specular_basis, AnalysisSphere, Integrator};
+use glam::{Vec3, Vec4};
+use kiddo::immutable::float::kdtree::ImmutableKdTree;
+use kiddo::SquaredEuclidean;
+
+/// k-d tree over sqrt-radiance colours, items are u32 indices.
+type KdTree3 = ImmutableKdTree<f32, u32, 3, 32>;
+use serde::{Deserialize, Serialize};
+
+/// Tuning of the robust estimator; recorded in material.json.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobustParams {
+    /// Huber threshold, in units of the photo's noise level.
+    pub huber_delta: f32,
+    /// Weight of the point-to-point residual beside the point-to-plane one.
+    pub point_to_point: f32,
+    /// Weight of the reverse (coverage) term relative to the forward term.
+    pub reverse_weight: f32,
+    /// Sphere normals further than this from the view direction are left out of the reverse term.
+    pub reverse_max_angle_deg: f32,
+    /// Exponent of the reverse term's per-sample weight (diffuse / (diffuse + specular))^k:
+    /// a sphere colour dominated by a sharp highlight, which a photo's pixels may average
+    /// away, is not required to be covered; the diffuse-dominated surface is.
+    pub reverse_diffuse_power: f32,
+    /// The photo's colours are merged in sqrt-radiance cells until at most this many remain.
+    pub max_photo_points: usize,
+    /// Gauss-Newton iterations per roughness value, at most.
+    pub max_iterations: usize,
+    /// Stop when no albedo moves by more than this.
+    pub tolerance: f32,
+    /// Golden-section evaluations refining roughness between grid neighbours.
+    pub refine_evaluations: usize,
+    /// Samples of the highlight refinement patch per m along each axis (0 = none).
+    pub highlight_patch: usize,
+}
+
+impl Default for RobustParams {
+    fn default() -> Self {
+        Self {
+            huber_delta: 2.0,
+            point_to_point: 0.05,
+            reverse_weight: 0.5,
+            reverse_max_angle_deg: 70.0,
+            reverse_diffuse_power: 2.0,
+            max_photo_points: 3000,
+            max_iterations: 25,
+            tolerance: 2e-4,
+            refine_evaluations: 6,
+            highlight_patch: 17,
+        }
+    }
+}
+
+/// The photo in the fit's space: merged sqrt-radiance points with pixel counts, a k-d tree
+/// over them, the sqrt offset and the noise level.
+#[derive(Debug)]
+pub struct PhotoCloud {
+    points: Vec<[f32; 3]>,
+    weights: Vec<f32>,
+    tree: KdTree3,
+    eps: f32,
+    sigma: f32,
+    top_luminance: f32,
+}
+
+/// sqrt-radiance transform `T(c) = sqrt(max(c, 0) + eps)` per channel.
+#[inline]
+fn t_of(c: [f32; 3], eps: f32) -> [f32; 3] {
+    c.map(|x| (x.max(0.0) + eps).sqrt())
+}
+
+impl PhotoCloud {
+    /// Builds the cloud from prepared in-mask pixels and their noise level (sqrt units).
+    pub fn new(pixels: &[[f32; 3]], noise_sqrt: f32, max_points: usize) -> Self {
+        let mut lum: Vec<f32> = pixels.iter().map(|p| luminance(*p)).collect();
+        lum.sort_by(|a, b| a.total_cmp(b));
+        let median = lum.get(lum.len() / 2).copied().unwrap_or(1.0).max(1e-12);
+        let top_k = 15.min(lum.len()).max(1);
+        let top_luminance = lum[lum.len() - top_k..].iter().sum::<f32>() / top_k as f32;
+        let eps = 1e-3 * median;
+        let sigma = noise_sqrt.max(0.004 * median.sqrt());
+        let t: Vec<[f32; 3]> = pixels.iter().map(|&p| t_of(p, eps)).collect();
+        let mut cell = sigma;
+        let (points, weights) = loop {
+            let mut map: std::collections::HashMap<[i32; 3], (Vec3, f32)> = std::collections::HashMap::new();
+            for p in &t {
+                let key = p.map(|x| (x / cell).floor() as i32);
+                let e = map.entry(key).or_insert((Vec3::ZERO, 0.0));
+                e.0 += Vec3::from(*p);
+                e.1 += 1.0;
+            }
+            if map.len() <= max_points.max(1) {
+                let mut cells: Vec<_> = map.into_iter().collect();
+                cells.sort_by(|a, b| a.0.cmp(&b.0));
+                break cells.into_iter().map(|(_, (s, n))| ((s / n).to_array(), n)).unzip::<_, _, Vec<_>, Vec<_>>();
+            }
+            cell *= 1.25;
+        };
+        let tree = ImmutableKdTree::new_from_slice(&points);
+        Self { points, weights, tree, eps, sigma, top_luminance }
+    }
+
+    /// Noise level used as the loss unit (sqrt-radiance).
+    pub fn sigma(&self) -> f32 {
+        self.sigma
+    }
+
+    /// Number of merged points.
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    /// True when the cloud has no point.
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Mean luminance of the 15 brightest prepared pixels (the paper's Eq. 2 statistic).
+    pub fn top_luminance(&self) -> f32 {
+        self.top_luminance
+    }
+}
+
+/// Analysis-sphere samples for one roughness: normals, shading bases, two grid neighbours of
+/// each sample (for the colour surface's tangent plane) and whether it enters the reverse term.
+#[derive(Debug)]
+pub struct SphereSamples {
+    /// Roughness.
+    pub m: f32,
+    cd: Vec<[f32; 3]>,
+    cs_a: Vec<[f32; 3]>,
+    cs_b: Vec<[f32; 3]>,
+    neighbours: Vec<[u32; 2]>,
+    reverse: Vec<bool>,
+}
+
+/// Grid of `k x k` normals centred on `centre`, spanning +-`half_angle` radians, with neighbours.
+fn patch_normals(centre: Vec3, half_angle: f32, k: usize) -> Vec<Vec3> {
+    let q = glam::Quat::from_rotation_arc(Vec3::Z, centre);
+    let mut out = Vec::with_capacity(k * k);
+    for j in 0..k {
+        for i in 0..k {
+            let a = (i as f32 / (k - 1) as f32 * 2.0 - 1.0) * half_angle;
+            let b = (j as f32 / (k - 1) as f32 * 2.0 - 1.0) * half_angle;
+            let local = Vec3::new(a.tan(), b.tan(), 1.0).normalize();
+            out.push(q * local);
+        }
+    }
+    out
+}
+
+
+/// The analysis sphere's normals, each with its right and lower grid neighbour (or the
+/// opposite one at the rim), and whether it enters the reverse term.
+fn base_samples(sphere: &AnalysisSphere, params: &RobustParams) -> (Vec<Vec3>, Vec<[u32; 2]>, Vec<bool>) {
+        let d = sphere.diameter;
+        let mut index = vec![u32::MAX; d * d];
+        for (i, &(x, y)) in sphere.pixels.iter().enumerate() {
+            index[y * d + x] = i as u32;
+        }
+        let cos_rev = params.reverse_max_angle_deg.to_radians().cos();
+    let normals = sphere.normals.clone();
+    let neighbours: Vec<[u32; 2]> = sphere
+            .pixels
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y))| {
+                let pick = |a: Option<usize>, b: Option<usize>| -> u32 {
+                    let at = |p: Option<usize>| p.map(|p| index[p]).filter(|&v| v != u32::MAX);
+                    at(a).or(at(b)).unwrap_or(i as u32)
+                };
+                let right = pick((x + 1 < d).then(|| y * d + x + 1), x.checked_sub(1).map(|xm| y * d + xm));
+                let down = pick((y + 1 < d).then(|| (y + 1) * d + x), y.checked_sub(1).map(|ym| ym * d + x));
+                [right, down]
+            })
+            .collect();
+    let reverse = normals.iter().map(|n| n.z >= cos_rev).collect();
+    (normals, neighbours, reverse)
+}
+
+impl SphereSamples {
+    /// Renders the analysis sphere (and a refinement patch around the dominant highlight)
+    /// for roughness `m`. `base_cd` is the diffuse convolution of `sphere.normals`.
+    pub fn render(
+        integrator: &Integrator,
+        sphere: &AnalysisSphere,
+        base_cd: &[[f32; 3]],
+        m: f32,
+        params: &RobustParams,
+    ) -> Self {
+        let (mut normals, mut neighbours, mut reverse) = base_samples(sphere, params);
+        // Highlight patch around the brightest texel's half vector, where a pixel grid would
+        // undersample a sharp lobe.
+        let k = params.highlight_patch;
+        if k >= 3 && m < 0.12 {
+            if let Some(sun) = integrator.environment().bright.first() {
+                let h = (sun.dir + Vec3::Z).normalize_or_zero();
+                if h.z > 0.1 {
+                    let base = normals.len() as u32;
+                    let patch = patch_normals(h, 3.0 * m, k);
+                    for j in 0..k {
+                        for i in 0..k {
+                            let me = base + (j * k + i) as u32;
+                            let right = if i + 1 < k { me + 1 } else { me - 1 };
+                            let down = if j + 1 < k { me + k as u32 } else { me - k as u32 };
+                            neighbours.push([right, down]);
+                            reverse.push(false);
+                        }
+                    }
+                    normals.extend(patch);
+                }
+            }
+        }
+        let mut cd = base_cd.to_vec();
+        cd.extend(diffuse_basis(integrator, &normals[base_cd.len()..]));
+        let spec = specular_basis(integrator, &normals, m);
+        Self { m, cd, cs_a: spec.cs_a, cs_b: spec.cs_b, neighbours, reverse }
+    }
+
+    /// Radiance of every sample for albedos `rho_d`, `rho_s`.
+    pub fn radiance(&self, rho_d: [f32; 3], rho_s: f32) -> Vec<[f32; 3]> {
+        (0..self.cd.len())
+            .map(|i| std::array::from_fn(|k| rho_d[k] * self.cd[i][k] + rho_s * self.cs_a[i][k] + self.cs_b[i][k]))
+            .collect()
+    }
+
+    /// rho_s that makes the sphere's brightest sample match the photo's top luminance (Eq. 2),
+    /// clamped to [0, 1]; used only to start the fit.
+    pub fn peak_rho_s(&self, rho_d: [f32; 3], target: f32) -> f32 {
+        let peak = |s: f32| self.radiance(rho_d, s).iter().map(|c| luminance(*c)).fold(0.0f32, f32::max);
+        let (mut lo, mut hi) = (0.0f32, 1.0f32);
+        if peak(lo) >= target {
+            return 0.0;
+        }
+        if peak(hi) <= target {
+            return 1.0;
+        }
+        for _ in 0..30 {
+            let mid = 0.5 * (lo + hi);
+            if peak(mid) < target {
+                lo = mid
+            } else {
+                hi = mid
+            }
+        }
+        0.5 * (lo + hi)
+    }
+}
+
+/// Huber penalty of a residual `r` (noise units) and its IRLS weight.
+#[inline]
+fn huber(r: f32, delta: f32) -> (f32, f32) {
+    let a = r.abs();
+    if a <= delta {
+        (0.5 * a * a, 1.0)
+    } else {
+        (delta * (a - 0.5 * delta), delta / a)
+    }
+}
+
+/// One evaluation of the loss at parameters `theta = (rho_d, rho_s)`, with the normal
+/// equations of its Gauss-Newton linearisation.
+struct Linearised {
+    loss: f32,
+    forward: f32,
+    hessian: [[f64; 4]; 4],
+    gradient: [f64; 4],
+}
+
+fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustParams) -> Linearised {
+    let rho_d = [theta.x, theta.y, theta.z];
+    let rho_s = theta.w;
+    let colours = s.radiance(rho_d, rho_s);
+    let t: Vec<[f32; 3]> = colours.iter().map(|&c| t_of(c, cloud.eps)).collect();
+    let tree: KdTree3 = ImmutableKdTree::new_from_slice(&t);
+    let inv_sigma = 1.0 / cloud.sigma;
+    // d T_k / d theta for sample j: channel k depends on rho_d[k] and rho_s only.
+    let jac = |j: usize| -> [[f32; 4]; 3] {
+        std::array::from_fn(|k| {
+            let g = 0.5 / t[j][k];
+            let mut row = [0.0; 4];
+            row[k] = g * s.cd[j][k];
+            row[3] = g * s.cs_a[j][k];
+            row
+        })
+    };
+    let mut h = [[0f64; 4]; 4];
+    let mut g = [0f64; 4];
+    let mut add_row = |w: f64, r: f32, grad: [f32; 4]| {
+        for a in 0..4 {
+            g[a] += w * r as f64 * grad[a] as f64;
+            for b in 0..4 {
+                h[a][b] += w * grad[a] as f64 * grad[b] as f64;
+            }
+        }
+    };
+    let mu = params.point_to_point;
+    let mut forward = 0.0f64;
+    let wsum: f64 = cloud.weights.iter().map(|&w| w as f64).sum();
+    for (i, p) in cloud.points.iter().enumerate() {
+        let j = tree.nearest_one::<SquaredEuclidean>(p).item as usize;
+        let e = Vec3::from(*p) - Vec3::from(t[j]);
+        let [na, nb] = s.neighbours[j];
+        let du = Vec3::from(t[na as usize]) - Vec3::from(t[j]);
+        let dv = Vec3::from(t[nb as usize]) - Vec3::from(t[j]);
+        let nu = du.cross(dv).normalize_or_zero();
+        let rp = nu.dot(e);
+        let r = (rp * rp + mu * e.length_squared()).sqrt() * inv_sigma;
+        let (rho, wt) = huber(r, params.huber_delta);
+        let w = cloud.weights[i] as f64 / wsum;
+        forward += w * rho as f64;
+        let jj = jac(j);
+        let w = w * wt as f64 * (inv_sigma * inv_sigma) as f64;
+        // Residual e = p - T(theta): d e / d theta = -J.
+        let grad_plane: [f32; 4] = std::array::from_fn(|a| -(nu.x * jj[0][a] + nu.y * jj[1][a] + nu.z * jj[2][a]));
+        add_row(w, rp, grad_plane);
+        for k in 0..3 {
+            let gk: [f32; 4] = std::array::from_fn(|a| -mu.sqrt() * jj[k][a]);
+            add_row(w, mu.sqrt() * e[k], gk);
+        }
+    }
+    let mut reverse = 0.0f64;
+    if params.reverse_weight > 0.0 {
+        let rev: Vec<usize> = (0..t.len()).filter(|&j| s.reverse[j]).collect();
+        let n = rev.len().max(1) as f64;
+        for &j in &rev {
+            let i = cloud.tree.nearest_one::<SquaredEuclidean>(&t[j]).item as usize;
+            let e = Vec3::from(t[j]) - Vec3::from(cloud.points[i]);
+            let r = e.length() * inv_sigma;
+            let (rho, wt) = huber(r, params.huber_delta);
+            let diffuse = luminance(std::array::from_fn(|k| rho_d[k] * s.cd[j][k]));
+            let total = luminance(colours[j]).max(1e-12);
+            let share = (diffuse / total).clamp(0.0, 1.0).powf(params.reverse_diffuse_power);
+            let w = params.reverse_weight as f64 * share as f64 / n;
+            reverse += w * rho as f64;
+            let jj = jac(j);
+            let w = w * wt as f64 * (inv_sigma * inv_sigma) as f64;
+            for k in 0..3 {
+                add_row(w, e[k], jj[k]);
+            }
+        }
+    }
+    Linearised { loss: (forward + reverse) as f32, forward: forward as f32, hessian: h, gradient: g }
+}
+
+/// Solves the 4x4 system `(H + lambda diag(H)) x = -g` by Gaussian elimination.
+fn solve_step(h: &[[f64; 4]; 4], g: &[f64; 4], lambda: f64) -> Option<Vec4> {
+    let mut a = [[0f64; 5]; 4];
+    for r in 0..4 {
+        for c in 0..4 {
+            a[r][c] = h[r][c];
+        }
+        a[r][r] += lambda * h[r][r].max(1e-12) + 1e-12;
+        a[r][4] = -g[r];
+    }
+    for col in 0..4 {
+        let piv = (col..4).max_by(|&x, &y| a[x][col].abs().total_cmp(&a[y][col].abs()))?;
+        if a[piv][col].abs() < 1e-18 {
+            return None;
+        }
+        a.swap(col, piv);
+        for r in 0..4 {
+            if r != col {
+                let f = a[r][col] / a[col][col];
+                for c in col..5 {
+                    a[r][c] -= f * a[col][c];
+                }
+            }
+        }
+    }
+    let x: [f64; 4] = std::array::from_fn(|r| a[r][4] / a[r][r]);
+    x.iter().all(|v| v.is_finite()).then(|| Vec4::new(x[0] as f32, x[1] as f32, x[2] as f32, x[3] as f32))
+}
+
+/// Fits (rho_d, rho_s) at the roughness of `samples`, starting from `start`.
+///
+/// `max_rho_s` bounds the specular albedo (0 fits a diffuse-only model).
+pub fn fit(cloud: &PhotoCloud, samples: &SphereSamples, start: Vec4, max_rho_s: f32, params: &RobustParams) -> FitSample {
+    let upper = Vec4::new(1.0, 1.0, 1.0, max_rho_s);
+    let clamp = |v: Vec4| v.clamp(Vec4::ZERO, upper);
+    let mut theta = clamp(start);
+    let mut cur = evaluate(cloud, samples, theta, params);
+    let mut iterations = 0;
+    let mut lambda = 1e-3;
+    let mut converged = false;
+    while !converged && iterations < params.max_iterations {
+        iterations += 1;
+        let Some(step) = solve_step(&cur.hessian, &cur.gradient, lambda) else { break };
+        let mut accepted = false;
+        let mut scale = 1.0;
+        for _ in 0..5 {
+            let cand = clamp(theta + step * scale);
+            let next = evaluate(cloud, samples, cand, params);
+            if next.loss <= cur.loss {
+                let moved = (cand - theta).abs().max_element();
+                theta = cand;
+                cur = next;
+                accepted = true;
+                lambda = (lambda * 0.3).max(1e-6);
+                converged = moved < params.tolerance;
+                break;
+            }
+            scale *= 0.5;
+            lambda *= 4.0;
+        }
+        if !accepted {
+            break;
+        }
+    }
+    FitSample {
+        roughness: samples.m,
+        diffuse_albedo: [theta.x, theta.y, theta.z],
+        specular_albedo: theta.w,
+        loss: cur.loss,
+        iterations,
+    }
+}
+
+/// Weighted fraction of photo pixels more than `k` noise levels brighter (in every channel's
+/// sum) than the nearest colour of `samples` at `theta`: the evidence for a highlight the
+/// model at `theta` does not explain.
+pub fn bright_excess(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, k: f32) -> f32 {
+    let colours = samples.radiance([theta.x, theta.y, theta.z], theta.w);
+    let t: Vec<[f32; 3]> = colours.iter().map(|&c| t_of(c, cloud.eps)).collect();
+    let tree: KdTree3 = ImmutableKdTree::new_from_slice(&t);
+    let (mut above, mut total) = (0.0f64, 0.0f64);
+    for (p, &w) in cloud.points.iter().zip(&cloud.weights) {
+        let j = tree.nearest_one::<SquaredEuclidean>(p).item as usize;
+        let e = Vec3::from(*p) - Vec3::from(t[j]);
+        if e.x + e.y + e.z > 0.0 && e.length() > k * cloud.sigma {
+            above += w as f64;
+        }
+        total += w as f64;
+    }
+    (above / total.max(1.0)) as f32
+}
+
+impl SphereSamples {
+    /// A Lambertian analysis sphere (no specular parts), for the diffuse-only fit.
+    pub fn lambertian(sphere: &AnalysisSphere, base_cd: &[[f32; 3]], params: &RobustParams) -> Self {
+        let (_, neighbours, reverse) = base_samples(sphere, params);
+        let zero = vec![[0.0; 3]; base_cd.len()];
+        Self { m: super::ROUGHNESS_RANGE.1, cd: base_cd.to_vec(), cs_a: zero.clone(), cs_b: zero, neighbours, reverse }
+    }
+}
+
+/// Loss at `theta` split into (total, forward term); for diagnostics and tests.
+pub fn loss_at(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, params: &RobustParams) -> (f32, f32) {
+    let l = evaluate(cloud, samples, theta, params);
+    (l.loss, l.forward)
+}

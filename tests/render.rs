@@ -1,0 +1,147 @@
+//! The integrator against brute-force quadrature over every texel of the probe, and the
+//! reflectance model against closed forms (white furnace, normalisation, reciprocity).
+
+use crate::util::synthetic_probe;
+use glam::Vec3;
+use swatch::brdf::{beckmann_d, smith_g1, Brdf};
+use swatch::probe::{direction_of, Probe};
+use swatch::render::envmap::band_solid_angle;
+use swatch::render::Integrator;
+
+/// Brute force: every native texel split into `s x s` sub-samples, full BRDF, view +z.
+/// Returns (Cd, Cs_A, Cs_B).
+fn brute_force(probe: &Probe, n: Vec3, m: f32, s: usize) -> ([f64; 3], [f64; 3], [f64; 3]) {
+    let (w, h) = (probe.width(), probe.height());
+    let frame = glam::Quat::from_rotation_arc(Vec3::Z, n);
+    let inv = frame.inverse();
+    let wo_local = inv * Vec3::Z;
+    let (mut cd, mut a, mut b) = ([0f64; 3], [0f64; 3], [0f64; 3]);
+    let spec0 = Brdf { diffuse_albedo: [0.0; 3], specular_albedo: 0.0, roughness: m };
+    let spec1 = Brdf { specular_albedo: 1.0, ..spec0 };
+    for row in 0..h {
+        for col in 0..w {
+            let l = probe.image.get(col, row);
+            for j in 0..s {
+                let v0 = (row as f32 + j as f32 / s as f32) / h as f32;
+                let dv = 1.0 / (h * s) as f32;
+                let sa = band_solid_angle(v0, v0 + dv, 1.0 / (w * s) as f32) as f64;
+                for i in 0..s {
+                    let u = (col as f32 + (i as f32 + 0.5) / s as f32) / w as f32;
+                    let wi = direction_of(u, v0 + 0.5 * dv, probe.yaw);
+                    let cos = n.dot(wi);
+                    if cos <= 0.0 {
+                        continue;
+                    }
+                    let wl = inv * wi;
+                    let f0 = spec0.specular_scale(wl, wo_local) as f64;
+                    let f1 = spec1.specular_scale(wl, wo_local) as f64;
+                    for k in 0..3 {
+                        let e = l[k] as f64 * sa * cos as f64;
+                        cd[k] += e / std::f64::consts::PI;
+                        a[k] += e * (f1 - f0);
+                        b[k] += e * f0;
+                    }
+                }
+            }
+        }
+    }
+    (cd, a, b)
+}
+
+fn rel_err(got: [f32; 3], want: [f64; 3], floor: f64) -> f64 {
+    (0..3).map(|k| (got[k] as f64 - want[k]).abs() / want[k].abs().max(floor)).fold(0.0, f64::max)
+}
+
+/// Normals on the highlight, on its flank and away from it, for the sun at panorama (u, v).
+fn probe_normals(probe: &Probe, sun: Vec3, m: f32) -> Vec<Vec3> {
+    let h_sun = (sun + Vec3::Z).normalize();
+    let side = h_sun.cross(Vec3::Y).normalize();
+    let _ = probe;
+    vec![
+        h_sun,
+        (h_sun + side * m).normalize(),
+        (h_sun + side * 2.0 * m).normalize(),
+        Vec3::new(0.3, -0.4, 0.866).normalize(),
+        Vec3::new(-0.7, 0.1, 0.5).normalize(),
+    ]
+}
+
+#[test]
+fn specular_and_diffuse_match_brute_force_with_a_1e4_sun() {
+    let (su, sv) = (0.62, 0.38);
+    let probe = synthetic_probe(su, sv);
+    let sun = direction_of(su + 0.5 / 512.0, sv + 0.5 / 256.0, 0.0);
+    let integ = Integrator::new(&probe);
+    let mut worst = 0.0f64;
+    for &m in &[0.005f32, 0.01, 0.05, 0.3] {
+        let plan = integ.specular_plan(m);
+        let s = if m < 0.02 { 16 } else { 4 };
+        for n in probe_normals(&probe, sun, m) {
+            let (cd, a, b) = brute_force(&probe, n, m, s);
+            let got = plan.shade(n);
+            // Relative to the total specular radiance at this normal (a flank value far below
+            // the peak is judged against what it adds to the pixel).
+            let total = (a[1] + b[1] + cd[1] * 0.0).max(1e-3);
+            let e_a = rel_err(got.cs_a, a, total);
+            let e_b = rel_err(got.cs_b, b, total * 0.05);
+            let e_d = rel_err(got.cd, cd, 1e-3);
+            eprintln!("m={m} n={n:?}: rel err Cs_A {e_a:.2e} Cs_B {e_b:.2e} Cd {e_d:.2e} (A={:.3e})", a[1]);
+            assert!(e_a < 0.01, "Cs_A off by {e_a} at m={m}, n={n:?}");
+            assert!(e_b < 0.02, "Cs_B off by {e_b} at m={m}, n={n:?}");
+            assert!(e_d < 2e-3, "Cd off by {e_d} at n={n:?}");
+            worst = worst.max(e_a);
+        }
+    }
+    eprintln!("worst Cs_A relative error {worst:.2e}");
+}
+
+#[test]
+fn beckmann_d_is_normalised() {
+    // Projected-area normalisation: integral of D(h) cos(theta_h) over the hemisphere = 1.
+    for &m in &[0.005f64, 0.02, 0.1, 0.3] {
+        let steps = 200_000;
+        let tmax = ((12.0f64).sqrt() * m).atan().min(std::f64::consts::FRAC_PI_2);
+        let mut acc = 0.0;
+        for i in 0..steps {
+            let t = (i as f64 + 0.5) / steps as f64 * tmax;
+            let d = beckmann_d(t.cos() as f32, m as f32) as f64;
+            acc += d * t.cos() * t.sin() * 2.0 * std::f64::consts::PI * tmax / steps as f64;
+        }
+        assert!((acc - 1.0).abs() < 2e-3, "m={m}: integral {acc}");
+    }
+}
+
+#[test]
+fn brdf_is_reciprocal_and_passes_the_white_furnace() {
+    let brdf = Brdf { diffuse_albedo: [0.0; 3], specular_albedo: 1.0, roughness: 0.2 };
+    let dirs = [Vec3::new(0.3, 0.2, 0.9), Vec3::new(-0.5, 0.1, 0.4), Vec3::new(0.0, 0.7, 0.3)];
+    for &a in &dirs {
+        for &b in &dirs {
+            let (a, b) = (a.normalize(), b.normalize());
+            let (x, y) = (brdf.specular_scale(a, b), brdf.specular_scale(b, a));
+            assert!((x - y).abs() <= 1e-5 * x.abs().max(1.0), "f(a,b)={x} f(b,a)={y}");
+        }
+    }
+    // Unit-radiance environment with F = 1 everywhere: reflected radiance <= 1.
+    for &m in &[0.05f32, 0.3] {
+        let b = Brdf { roughness: m, ..brdf };
+        for &tz in &[1.0f32, 0.5, 0.2] {
+            let wo = Vec3::new((1.0 - tz * tz).sqrt(), 0.0, tz);
+            let steps = 400;
+            let mut acc = 0.0f64;
+            for i in 0..steps {
+                for j in 0..steps {
+                    let ct = (i as f64 + 0.5) / steps as f64;
+                    let ph = (j as f64 + 0.5) / steps as f64 * 2.0 * std::f64::consts::PI;
+                    let st = (1.0 - ct * ct).sqrt();
+                    let wi = Vec3::new((st * ph.cos()) as f32, (st * ph.sin()) as f32, ct as f32);
+                    acc += b.specular_scale(wi, wo) as f64 * ct * (2.0 * std::f64::consts::PI / (steps * steps) as f64);
+                }
+            }
+            assert!(acc <= 1.01, "white furnace {acc} at m={m}, cos_o={tz}");
+            assert!(acc > 0.5, "white furnace suspiciously low: {acc}");
+        }
+    }
+    assert!((smith_g1(1.0, 0.1) - 1.0).abs() < 1e-6);
+    assert!(smith_g1(0.05, 0.3) < 1.0);
+}
