@@ -278,6 +278,16 @@ pub const HIGHLIGHT_FRACTION: f32 = 0.002;
 /// See [`HIGHLIGHT_FRACTION`].
 pub const HIGHLIGHT_SIGMAS: f32 = 4.0;
 
+/// Diffuse-albedo scales (of the diffuse-only fit) among the starts of each roughness fit.
+pub const START_DIFFUSE_SCALES: [f32; 3] = [0.8, 0.9, 1.0];
+/// Specular albedos among the starts of each roughness fit.
+pub const START_SPECULAR: [f32; 4] = [0.01, 0.03, 0.06, 0.12];
+
+/// Scales of the initial diffuse albedo tried before the diffuse-only fit.
+pub const DIFFUSE_SCALE_RANGE: (f32, f32) = (0.2, 2.0);
+/// Number of scales tried (log-spaced).
+pub const DIFFUSE_SCALE_STEPS: usize = 16;
+
 #[allow(clippy::too_many_arguments)]
 fn robust_search(
     prepared: &PreparedPhoto,
@@ -290,14 +300,25 @@ fn robust_search(
     timings: &mut BTreeMap<String, f64>,
 ) -> (Vec<FitSample>, bool) {
     let params = &settings.robust;
-    let cloud = PhotoCloud::new(&prepared.pixels, prepared.noise_sqrt, params.max_photo_points);
+    let cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, params.max_photo_points);
     let init = |rho_d: [f32; 3], rho_s: f32| Vec4::new(rho_d[0], rho_d[1], rho_d[2], rho_s);
 
     // Model only what the scene needs: a diffuse-only fit first; no specular search unless the
     // photo is brighter than that fit can explain.
     let t = Instant::now();
     let lambert = SphereSamples::lambertian(sphere, base_cd, params);
-    let diffuse_fit = robust::fit(&cloud, &lambert, init(diffuse_init, 0.0), 0.0, params);
+    // The initialisation's brightness is unreliable (the photo's normals are unknown), and the
+    // fit is local: scan the albedo's scale first, keeping its colour.
+    let scan_start = (0..DIFFUSE_SCALE_STEPS)
+        .map(|i| {
+            let s = DIFFUSE_SCALE_RANGE.0 * (DIFFUSE_SCALE_RANGE.1 / DIFFUSE_SCALE_RANGE.0).powf(i as f32 / (DIFFUSE_SCALE_STEPS - 1) as f32);
+            init(diffuse_init.map(|x| (x * s).min(1.0)), 0.0)
+        })
+        .map(|th| (robust::loss_at(&cloud, &lambert, th, params).0, th))
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, th)| th)
+        .unwrap_or(init(diffuse_init, 0.0));
+    let diffuse_fit = robust::fit(&cloud, &lambert, scan_start, 0.0, params);
     let d = diffuse_fit.diffuse_albedo;
     let excess = robust::bright_excess(&cloud, &lambert, Vec4::new(d[0], d[1], d[2], 0.0), HIGHLIGHT_SIGMAS);
     timings.insert("highlight_check".into(), ms_since(t));
@@ -311,7 +332,21 @@ fn robust_search(
         let samples = SphereSamples::render(integrator, sphere, base_cd, m, params);
         // The diffuse-only fit is a better start than the paper's initialisation: it has already
         // matched the photo's colour profile, so only the specular part remains to be found.
-        let s0 = from.unwrap_or_else(|| init(d, samples.peak_rho_s(d, cloud.top_luminance())));
+        let s0 = from.unwrap_or_else(|| {
+            // A small set of starts scored by the loss alone (cheap), the best one fitted:
+            // the diffuse-only fit absorbed some specular, so its albedo may be high.
+            let mut best = (f32::INFINITY, init(d, 0.04));
+            for &scale in &START_DIFFUSE_SCALES {
+                for &rho_s in &START_SPECULAR {
+                    let th = init(d.map(|x| x * scale), rho_s);
+                    let l = robust::loss_at(&cloud, &samples, th, params).0;
+                    if l < best.0 {
+                        best = (l, th);
+                    }
+                }
+            }
+            best.1
+        });
         robust::fit(&cloud, &samples, s0, 1.0, params)
     };
     let mut fits: Vec<FitSample> = grid.par_iter().map(|&m| render_fit(m, None)).collect();

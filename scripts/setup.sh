@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Installs what swatch needs on a fresh Debian machine (run as root or with sudo):
+# OpenCV 4.6 with contrib (the Rust bindings are generated against it, with clang),
+# openimageio-tools (oiiotool checks our EXRs) and python3-opencv (reference in tests).
+set -euo pipefail
+need=()
+dpkg -s libopencv-dev >/dev/null 2>&1 || need+=(libopencv-dev)
+dpkg -s libopencv-contrib-dev >/dev/null 2>&1 || need+=(libopencv-contrib-dev)
+dpkg -s clang >/dev/null 2>&1 || need+=(clang)
+dpkg -s libclang-dev >/dev/null 2>&1 || need+=(libclang-dev)
+dpkg -s openimageio-tools >/dev/null 2>&1 || need+=(openimageio-tools)
+dpkg -s python3-opencv >/dev/null 2>&1 || need+=(python3-opencv)
+dpkg -s python3-numpy >/dev/null 2>&1 || need+=(python3-numpy)
+if [ ${#need[@]} -gt 0 ]; then
+  echo "installing: ${need[*]}"
+  SUDO=""
+  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}"
+fi
