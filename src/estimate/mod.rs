@@ -278,6 +278,12 @@ pub const HIGHLIGHT_FRACTION: f32 = 0.002;
 /// See [`HIGHLIGHT_FRACTION`].
 pub const HIGHLIGHT_SIGMAS: f32 = 4.0;
 
+/// Roughness values (nearest grid value) where several starts are fitted in full.
+pub const ANCHOR_ROUGHNESS: [f32; 3] = [0.01, 0.04, 0.15];
+/// Specular albedos of the anchor starts.
+pub const START_SPECULAR_ANCHOR: [f32; 2] = [0.02, 0.08];
+/// Sweeps of restarting fits from their neighbours' solutions, at most.
+pub const PROPAGATION_SWEEPS: usize = 12;
 /// Diffuse-albedo scales (of the diffuse-only fit) among the starts of each roughness fit.
 pub const START_DIFFUSE_SCALES: [f32; 3] = [0.8, 0.9, 1.0];
 /// Specular albedos among the starts of each roughness fit.
@@ -302,6 +308,7 @@ fn robust_search(
     let params = &settings.robust;
     let cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, params.max_photo_points);
     let init = |rho_d: [f32; 3], rho_s: f32| Vec4::new(rho_d[0], rho_d[1], rho_d[2], rho_s);
+    let theta_of = |f: &FitSample| Vec4::new(f.diffuse_albedo[0], f.diffuse_albedo[1], f.diffuse_albedo[2], f.specular_albedo);
 
     // Model only what the scene needs: a diffuse-only fit first; no specular search unless the
     // photo is brighter than that fit can explain.
@@ -328,28 +335,83 @@ fn robust_search(
     }
 
     let t = Instant::now();
-    let render_fit = |m: f32, from: Option<Vec4>| -> FitSample {
-        let samples = SphereSamples::render(integrator, sphere, base_cd, m, params);
-        // The diffuse-only fit is a better start than the paper's initialisation: it has already
-        // matched the photo's colour profile, so only the specular part remains to be found.
-        let s0 = from.unwrap_or_else(|| {
-            // A small set of starts scored by the loss alone (cheap), the best one fitted:
-            // the diffuse-only fit absorbed some specular, so its albedo may be high.
-            let mut best = (f32::INFINITY, init(d, 0.04));
-            for &scale in &START_DIFFUSE_SCALES {
-                for &rho_s in &START_SPECULAR {
-                    let th = init(d.map(|x| x * scale), rho_s);
-                    let l = robust::loss_at(&cloud, &samples, th, params).0;
-                    if l < best.0 {
-                        best = (l, th);
-                    }
+    // Starts for a fit at one roughness: a small set scored by the loss alone (cheap), the
+    // best one kept. The diffuse-only fit absorbed some specular, so its albedo may be high.
+    let scored_start = |samples: &SphereSamples| -> Vec4 {
+        let mut best = (f32::INFINITY, init(d, 0.04));
+        for &scale in &START_DIFFUSE_SCALES {
+            for &rho_s in &START_SPECULAR {
+                let th = init(d.map(|x| x * scale), rho_s);
+                let l = robust::loss_at(&cloud, samples, th, params).0;
+                if l < best.0 {
+                    best = (l, th);
                 }
             }
-            best.1
-        });
+        }
+        best.1
+    };
+    let render_fit = |m: f32, from: Option<Vec4>| -> FitSample {
+        let samples = SphereSamples::render(integrator, sphere, base_cd, m, params);
+        let s0 = from.unwrap_or_else(|| scored_start(&samples));
         robust::fit(&cloud, &samples, s0, 1.0, params)
     };
-    let mut fits: Vec<FitSample> = grid.par_iter().map(|&m| render_fit(m, None)).collect();
+    let grid_samples: Vec<SphereSamples> =
+        grid.par_iter().map(|&m| SphereSamples::render(integrator, sphere, base_cd, m, params)).collect();
+    let mut fits: Vec<FitSample> =
+        grid_samples.par_iter().map(|s| robust::fit(&cloud, s, scored_start(s), 1.0, params)).collect();
+    // At a few anchor roughness values, fit from several starts in full (the loss at a start
+    // is a poor guide to its basin); the propagation below carries the winners along the grid.
+    let anchors: Vec<usize> = ANCHOR_ROUGHNESS
+        .iter()
+        .map(|&a| (0..grid.len()).min_by(|&i, &j| (grid[i] / a).ln().abs().total_cmp(&(grid[j] / a).ln().abs())).unwrap_or(0))
+        .collect();
+    let jobs: Vec<(usize, Vec4)> = anchors
+        .iter()
+        .flat_map(|&k| {
+            [d, d.map(|x| 0.7 * x), diffuse_init, diffuse_init.map(|x| 0.7 * x)]
+                .into_iter()
+                .flat_map(move |rd| START_SPECULAR_ANCHOR.into_iter().map(move |rs| (k, init(rd, rs))))
+        })
+        .collect();
+    let anchor_fits: Vec<(usize, FitSample)> =
+        jobs.par_iter().map(|&(k, th)| (k, robust::fit(&cloud, &grid_samples[k], th, 1.0, params))).collect();
+    for (k, f) in anchor_fits {
+        if f.loss < fits[k].loss {
+            fits[k] = FitSample { iterations: fits[k].iterations + f.iterations, ..f };
+        } else {
+            fits[k].iterations += f.iterations;
+        }
+    }
+    // Neighbouring roughness values have nearby albedos: a fit stuck in a poor basin is
+    // restarted from a neighbour's solution when that scores better, until nothing improves.
+    for _ in 0..PROPAGATION_SWEEPS {
+        let improved: Vec<Option<FitSample>> = (0..fits.len())
+            .into_par_iter()
+            .map(|k| {
+                let own = fits[k].loss;
+                let cands = [k.checked_sub(1), (k + 1 < fits.len()).then_some(k + 1)];
+                let best = cands
+                    .iter()
+                    .flatten()
+                    .map(|&j| {
+                        let th = theta_of(&fits[j]);
+                        (robust::loss_at(&cloud, &grid_samples[k], th, params).0, th)
+                    })
+                    .filter(|(l, _)| *l < own)
+                    .min_by(|a, b| a.0.total_cmp(&b.0))?;
+                let f = robust::fit(&cloud, &grid_samples[k], best.1, 1.0, params);
+                (f.loss < own).then_some(f)
+            })
+            .collect();
+        if improved.iter().all(Option::is_none) {
+            break;
+        }
+        for (k, f) in improved.into_iter().enumerate() {
+            if let Some(f) = f {
+                fits[k] = FitSample { iterations: fits[k].iterations + f.iterations, ..f };
+            }
+        }
+    }
     timings.insert("grid".into(), ms_since(t));
 
     // Golden-section refinement on log m between the best grid value's neighbours.
@@ -357,7 +419,6 @@ fn robust_search(
     let k = (0..fits.len()).min_by(|&a, &b| fits[a].loss.total_cmp(&fits[b].loss)).unwrap_or(0);
     let lo = grid[k.saturating_sub(1)].ln();
     let hi = grid[(k + 1).min(grid.len() - 1)].ln();
-    let theta_of = |f: &FitSample| Vec4::new(f.diffuse_albedo[0], f.diffuse_albedo[1], f.diffuse_albedo[2], f.specular_albedo);
     let warm = theta_of(&fits[k]);
     let phi = 0.618_034f32;
     let (mut a, mut b) = (lo, hi);

@@ -38,9 +38,9 @@ pub struct RobustParams {
     pub reverse_weight: f32,
     /// Sphere normals further than this from the view direction are left out of the reverse term.
     pub reverse_max_angle_deg: f32,
-    /// Exponent of the reverse term's per-sample weight (diffuse / (diffuse + specular))^k:
-    /// a sphere colour dominated by a sharp highlight, which a photo's pixels may average
-    /// away, is not required to be covered; the diffuse-dominated surface is.
+    /// Exponent of the reverse term's per-sample weight (1 - dominant light's share)^k: a
+    /// sphere colour dominated by the dominant light's highlight, which a photo's pixels may
+    /// average away, is not required to be covered; the rest of the colour surface is.
     pub reverse_diffuse_power: f32,
     /// The photo's colours are merged in sqrt-radiance cells until at most this many remain.
     pub max_photo_points: usize,
@@ -150,6 +150,7 @@ pub struct SphereSamples {
     cd: Vec<[f32; 3]>,
     cs_a: Vec<[f32; 3]>,
     cs_b: Vec<[f32; 3]>,
+    bright: Vec<[f32; 2]>,
     neighbours: Vec<[u32; 2]>,
     reverse: Vec<bool>,
 }
@@ -234,7 +235,7 @@ impl SphereSamples {
         let mut cd = base_cd.to_vec();
         cd.extend(diffuse_basis(integrator, &normals[base_cd.len()..]));
         let spec = specular_basis(integrator, &normals, m);
-        Self { m, cd, cs_a: spec.cs_a, cs_b: spec.cs_b, neighbours, reverse }
+        Self { m, cd, cs_a: spec.cs_a, cs_b: spec.cs_b, bright: spec.bright, neighbours, reverse }
     }
 
     /// Radiance of every sample for albedos `rho_d`, `rho_s`.
@@ -348,9 +349,11 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
             let e = Vec3::from(t[j]) - Vec3::from(cloud.points[i]);
             let r = e.length() * inv_sigma;
             let (rho, wt) = huber(r, params.huber_delta);
-            let diffuse = luminance(std::array::from_fn(|k| rho_d[k] * s.cd[j][k]));
+            // Exempt the dominant light's highlight, which pixel averaging may take out of the
+            // photo; the rest of the colour surface (diffuse and reflected surroundings) counts.
+            let sun = rho_s * s.bright[j][0] + s.bright[j][1];
             let total = luminance(colours[j]).max(1e-12);
-            let share = (diffuse / total).clamp(0.0, 1.0).powf(params.reverse_diffuse_power);
+            let share = (1.0 - sun / total).clamp(0.0, 1.0).powf(params.reverse_diffuse_power);
             let w = params.reverse_weight as f64 * share as f64 / n;
             reverse += w * rho as f64;
             let jj = jac(j);
@@ -460,7 +463,7 @@ impl SphereSamples {
     pub fn lambertian(sphere: &AnalysisSphere, base_cd: &[[f32; 3]], params: &RobustParams) -> Self {
         let (_, neighbours, reverse) = base_samples(sphere, params);
         let zero = vec![[0.0; 3]; base_cd.len()];
-        Self { m: super::ROUGHNESS_RANGE.1, cd: base_cd.to_vec(), cs_a: zero.clone(), cs_b: zero, neighbours, reverse }
+        Self { m: super::ROUGHNESS_RANGE.1, cd: base_cd.to_vec(), cs_a: zero.clone(), cs_b: zero, bright: vec![[0.0; 2]; base_cd.len()], neighbours, reverse }
     }
 }
 

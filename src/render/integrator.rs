@@ -47,6 +47,19 @@ impl ShadingBasis {
     }
 }
 
+/// Specular parts of one normal, with the bright texels' share of each.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SpecularSplit {
+    /// Cs_A, all texels.
+    pub cs_a: [f32; 3],
+    /// Cs_B, all texels.
+    pub cs_b: [f32; 3],
+    /// The part of Cs_A due to the bright texels.
+    pub bright_a: [f32; 3],
+    /// The part of Cs_B due to the bright texels.
+    pub bright_b: [f32; 3],
+}
+
 /// The probe prepared for shading normals; build once per probe, share across threads.
 #[derive(Clone, Debug)]
 pub struct Integrator {
@@ -209,15 +222,20 @@ impl SpecularPlan<'_> {
 
     /// Specular parts `(Cs_A, Cs_B)` for unit normal `n` (camera frame), linear RGB.
     pub fn eval(&self, n: Vec3) -> ([f32; 3], [f32; 3]) {
+        let s = self.eval_split(n);
+        (s.cs_a, s.cs_b)
+    }
+
+    /// Specular parts for unit normal `n`, with the share of the bright texels (the dominant
+    /// light) reported apart.
+    pub fn eval_split(&self, n: Vec3) -> SpecularSplit {
         let ndv = n.z;
         if ndv <= 1e-4 {
-            return ([0.0; 3], [0.0; 3]);
+            return SpecularSplit::default();
         }
         let g1v = smith_g1(ndv, self.m);
         let scale = g1v / (4.0 * ndv);
-        let mut a = Vec3::ZERO;
-        let mut b = Vec3::ZERO;
-        let mut add = |wi: Vec3, h: Vec3, power: Vec3, fa: f32, fb: f32| {
+        let add = |acc: &mut (Vec3, Vec3), wi: Vec3, h: Vec3, power: Vec3, fa: f32, fb: f32| {
             let ndh = n.dot(h);
             if ndh <= self.cos_cut {
                 return;
@@ -227,15 +245,17 @@ impl SpecularPlan<'_> {
                 return;
             }
             let w = beckmann_d(ndh, self.m) * smith_g1(ndl, self.m);
-            a += power * (w * fa);
-            b += power * (w * fb);
+            acc.0 += power * (w * fa);
+            acc.1 += power * (w * fb);
         };
+        let mut bright = (Vec3::ZERO, Vec3::ZERO);
+        let mut rest = (Vec3::ZERO, Vec3::ZERO);
         for g in &self.bright {
             if n.dot(g.h) <= g.cos_margin {
                 continue;
             }
             for s in &g.samples {
-                add(s.wi, s.h, Vec3::from(s.power), s.fa, s.fb);
+                add(&mut bright, s.wi, s.h, Vec3::from(s.power), s.fa, s.fb);
             }
         }
         let env = &self.integrator.env;
@@ -244,7 +264,7 @@ impl SpecularPlan<'_> {
         if self.supersample == 1 {
             env.for_texels_near(lv, mirror, self.wi_radius, |i| {
                 let (h, fa, fb) = self.texel_h[i];
-                add(lv.dir[i], h, Vec3::from(lv.radiance[i]) * lv.solid_angle[i], fa, fb);
+                add(&mut rest, lv.dir[i], h, Vec3::from(lv.radiance[i]) * lv.solid_angle[i], fa, fb);
             });
         } else {
             let s = self.supersample;
@@ -256,11 +276,16 @@ impl SpecularPlan<'_> {
                 let (col, row) = (i % lv.cols, i / lv.cols);
                 for (wi, sa) in sub_samples(col, row, lv.cols, lv.rows, s, env.yaw) {
                     let (h, fa, fb) = half_and_fresnel(wi);
-                    add(wi, h, l * sa, fa, fb);
+                    add(&mut rest, wi, h, l * sa, fa, fb);
                 }
             });
         }
-        ((a * scale).to_array(), (b * scale).to_array())
+        SpecularSplit {
+            cs_a: ((bright.0 + rest.0) * scale).to_array(),
+            cs_b: ((bright.1 + rest.1) * scale).to_array(),
+            bright_a: (bright.0 * scale).to_array(),
+            bright_b: (bright.1 * scale).to_array(),
+        }
     }
 
     /// Full shading basis of normal `n`: the diffuse convolution plus this plan's specular parts.

@@ -2,7 +2,7 @@
 //! centres of a `diameter`-pixel disc, and its shading bases for a set of roughness values.
 
 use super::integrator::{Integrator, ShadingBasis};
-use crate::image::RgbImage;
+use crate::image::{luminance, RgbImage};
 use glam::Vec3;
 use rayon::prelude::*;
 
@@ -57,6 +57,8 @@ pub struct SpecularBasis {
     pub cs_a: Vec<[f32; 3]>,
     /// Per-normal specular part independent of rho_s.
     pub cs_b: Vec<[f32; 3]>,
+    /// Luminance of the bright texels' share of `cs_a` and `cs_b` per normal.
+    pub bright: Vec<[f32; 2]>,
 }
 
 /// Diffuse convolution `Cd` of every normal, in parallel.
@@ -67,8 +69,13 @@ pub fn diffuse_basis(integrator: &Integrator, normals: &[Vec3]) -> Vec<[f32; 3]>
 /// Specular bases of every normal for roughness `m`, in parallel.
 pub fn specular_basis(integrator: &Integrator, normals: &[Vec3], m: f32) -> SpecularBasis {
     let plan = integrator.specular_plan(m);
-    let (cs_a, cs_b) = normals.par_iter().map(|&n| plan.eval(n)).unzip();
-    SpecularBasis { roughness: m, cs_a, cs_b }
+    let split: Vec<_> = normals.par_iter().map(|&n| plan.eval_split(n)).collect();
+    SpecularBasis {
+        roughness: m,
+        cs_a: split.iter().map(|s| s.cs_a).collect(),
+        cs_b: split.iter().map(|s| s.cs_b).collect(),
+        bright: split.iter().map(|s| [luminance(s.bright_a), luminance(s.bright_b)]).collect(),
+    }
 }
 
 impl SpecularBasis {
