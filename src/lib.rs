@@ -18,6 +18,7 @@ pub mod capture;
 pub mod probe;
 pub mod brdf;
 pub mod render;
+pub mod synth;
 pub mod estimate;
 pub mod package;
 pub mod cli;

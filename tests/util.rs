@@ -35,68 +35,9 @@ pub fn scratch(name: &str) -> PathBuf {
     dir
 }
 
-/// Small deterministic generator (SplitMix64) so tests need no RNG crate.
-#[derive(Clone, Debug)]
-pub struct Rng(pub u64);
-
-impl Rng {
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// Standard normal (Box-Muller).
-    pub fn normal(&mut self) -> f64 {
-        let u1 = self.uniform().max(1e-300);
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    }
-    /// Poisson sample with mean `lambda` (normal approximation above 50).
-    pub fn poisson(&mut self, lambda: f64) -> f64 {
-        if lambda <= 0.0 {
-            return 0.0;
-        }
-        if lambda > 50.0 {
-            return (lambda + lambda.sqrt() * self.normal()).round().max(0.0);
-        }
-        let l = (-lambda).exp();
-        let (mut k, mut p) = (0.0, 1.0);
-        loop {
-            p *= self.uniform();
-            if p <= l {
-                return k;
-            }
-            k += 1.0;
-        }
-    }
-}
-
-/// Applies Poisson shot noise with `photons` expected photons at the median pixel luminance
-/// (the dev set's noise model).
-pub fn add_shot_noise(img: &mut RgbImage, mask: &[bool], photons: f64, seed: u64) {
-    let mut lum: Vec<f32> = img
-        .pixels
-        .iter()
-        .zip(mask)
-        .filter(|(_, &m)| m)
-        .map(|(p, _)| swatch::image::luminance(*p))
-        .collect();
-    lum.sort_by(|a, b| a.total_cmp(b));
-    let median = lum.get(lum.len() / 2).copied().unwrap_or(1.0).max(1e-6) as f64;
-    let s = photons / median;
-    let mut rng = Rng(seed);
-    for p in img.pixels.iter_mut() {
-        for c in p.iter_mut() {
-            *c = (rng.poisson(*c as f64 * s) / s) as f32;
-        }
-    }
+/// Applies shot noise (see `swatch::synth::add_shot_noise`).
+pub fn add_shot_noise(img: &mut RgbImage, mask: &swatch::image::Mask, photons: f64, seed: u64) {
+    swatch::synth::add_shot_noise(img, mask, photons, seed)
 }
 
 /// A synthetic 512x256 outdoor-like probe: blue-to-white sky, warm ground, a coloured wall

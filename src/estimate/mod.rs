@@ -68,12 +68,17 @@ pub struct EstimatorSettings {
 impl EstimatorSettings {
     /// Settings of a speed preset for `method`.
     pub fn preset(method: Method, speed: Speed) -> Self {
-        let (sphere_diameter, roughness_grid, refine) = match speed {
-            Speed::Fast => (40, 8, 4),
-            Speed::Default => (56, 12, 6),
-            Speed::Accurate => (96, 20, 10),
+        let (sphere_diameter, roughness_grid, refine, photo_points, anchor_starts) = match speed {
+            Speed::Fast => (32, 7, 3, 1000, 2),
+            Speed::Default => (44, 9, 5, 1500, 4),
+            Speed::Accurate => (80, 16, 8, 4000, 8),
         };
-        let robust = RobustParams { refine_evaluations: refine, ..RobustParams::default() };
+        let robust = RobustParams {
+            refine_evaluations: refine,
+            max_photo_points: photo_points,
+            anchor_starts,
+            ..RobustParams::default()
+        };
         Self {
             method,
             speed,
@@ -368,9 +373,10 @@ fn robust_search(
     let jobs: Vec<(usize, Vec4)> = anchors
         .iter()
         .flat_map(|&k| {
-            [d, d.map(|x| 0.7 * x), diffuse_init, diffuse_init.map(|x| 0.7 * x)]
+            [d, diffuse_init, d.map(|x| 0.7 * x), diffuse_init.map(|x| 0.7 * x)]
                 .into_iter()
                 .flat_map(move |rd| START_SPECULAR_ANCHOR.into_iter().map(move |rs| (k, init(rd, rs))))
+                .take(params.anchor_starts.max(1))
         })
         .collect();
     let anchor_fits: Vec<(usize, FitSample)> =

@@ -52,6 +52,9 @@ pub struct RobustParams {
     pub refine_evaluations: usize,
     /// Samples of the highlight refinement patch per m along each axis (0 = none).
     pub highlight_patch: usize,
+    /// Starting albedos fitted in full at each anchor roughness (2, 4 or 8 of the set
+    /// {diffuse-only fit, paper's initialisation, each x0.7} x rho_s {0.02, 0.08}).
+    pub anchor_starts: usize,
 }
 
 impl Default for RobustParams {
@@ -67,6 +70,7 @@ impl Default for RobustParams {
             tolerance: 2e-4,
             refine_evaluations: 6,
             highlight_patch: 17,
+            anchor_starts: 4,
         }
     }
 }

@@ -99,8 +99,21 @@ impl Shape {
 }
 
 /// Renders `shape` with `brdf` under the integrator's probe into a `size x size` image, and the
-/// mask of pixels whose centre and four corners all hit the shape.
+/// mask of pixels whose centre and four corners all hit the shape (one sample per pixel).
 pub fn render_shape(integrator: &Integrator, brdf: &Brdf, shape: &Shape, size: usize) -> (RgbImage, Mask) {
+    render_shape_supersampled(integrator, brdf, shape, size, 1)
+}
+
+/// As [`render_shape`], each pixel the mean of an `ss x ss` grid of samples over its area
+/// (a box pixel filter, as a camera or a path tracer integrates).
+pub fn render_shape_supersampled(
+    integrator: &Integrator,
+    brdf: &Brdf,
+    shape: &Shape,
+    size: usize,
+    ss: usize,
+) -> (RgbImage, Mask) {
+    let ss = ss.max(1);
     let plan = integrator.specular_plan(brdf.roughness);
     let to_plane = |p: f32| 2.0 * p / size as f32 - 1.0;
     let rows: Vec<(Vec<[f32; 3]>, Vec<bool>)> = (0..size)
@@ -110,8 +123,18 @@ pub fn render_shape(integrator: &Integrator, brdf: &Brdf, shape: &Shape, size: u
             let mut inside = vec![false; size];
             for col in 0..size {
                 let (x, y) = (to_plane(col as f32 + 0.5), -to_plane(row as f32 + 0.5));
-                if let Some(n) = shape.normal_at(x, y) {
-                    colours[col] = plan.shade(n).radiance(brdf.diffuse_albedo, brdf.specular_albedo);
+                if shape.normal_at(x, y).is_some() {
+                    let mut acc = [0.0f32; 3];
+                    let mut hits = 0;
+                    for k in 0..ss * ss {
+                        let (dx, dy) = (((k % ss) as f32 + 0.5) / ss as f32, ((k / ss) as f32 + 0.5) / ss as f32);
+                        if let Some(n) = shape.normal_at(to_plane(col as f32 + dx), -to_plane(row as f32 + dy)) {
+                            let c = plan.shade(n).radiance(brdf.diffuse_albedo, brdf.specular_albedo);
+                            (0..3).for_each(|i| acc[i] += c[i]);
+                            hits += 1;
+                        }
+                    }
+                    colours[col] = acc.map(|a| a / hits.max(1) as f32);
                     let corners = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)];
                     inside[col] = corners.iter().all(|&(dx, dy)| {
                         shape.normal_at(to_plane(col as f32 + dx), -to_plane(row as f32 + dy)).is_some()
