@@ -44,22 +44,6 @@ fn shared() -> Option<PathBuf> {
     p.is_dir().then_some(p)
 }
 
-/// Yaw that puts the probe's brightest texel at camera azimuth `azimuth_deg` (0 = straight
-/// ahead of the camera, i.e. behind the object; 180 = behind the photographer).
-fn yaw_for_sun(probe: &Probe, azimuth_deg: f32) -> f32 {
-    let (i, _) = probe.image.pixels.iter().enumerate().fold((0, f32::MIN), |b, (i, p)| {
-        let l = swatch::image::luminance(*p);
-        if l > b.1 {
-            (i, l)
-        } else {
-            b
-        }
-    });
-    let u = (i % probe.width()) as f32 + 0.5;
-    let phi_panorama = 360.0 * (u / probe.width() as f32 - 0.5);
-    phi_panorama - azimuth_deg
-}
-
 fn table3_scenes(size: usize) -> Vec<Scene> {
     let (path, label) = match shared() {
         Some(d) => (d.join("hdri/park_repaired.exr"), "park_repaired"),
@@ -67,7 +51,7 @@ fn table3_scenes(size: usize) -> Vec<Scene> {
     };
     let (raw, _) = load_probe(&path, ProbeLayout::Equirect { yaw_deg: 0.0 }).expect("probe");
     // Sun behind the photographer's right shoulder, so the highlight sits on the front.
-    let yaw = yaw_for_sun(&raw, 150.0);
+    let yaw = swatch::probe::yaw_placing_brightest_at(&raw.image, 150.0);
     let (probe, _) = load_probe(&path, ProbeLayout::Equirect { yaw_deg: yaw }).expect("probe");
     let integ = Integrator::new(&probe);
     let shape = Shape::named("ellipsoid").expect("shape");

@@ -190,3 +190,18 @@ pub fn load_probe(path: &Path, layout: ProbeLayout) -> Result<(Probe, Vec<String
     }
     Ok((probe, warnings))
 }
+
+/// The `yaw_deg` that puts the brightest texel of `panorama` at camera azimuth `azimuth_deg`
+/// (0 = the camera's viewing direction, i.e. behind the object; 180 = behind the camera).
+/// Used to stage synthetic captures with the dominant light where a photographer would put it.
+pub fn yaw_placing_brightest_at(panorama: &RgbImage, azimuth_deg: f32) -> f32 {
+    let brightest = panorama
+        .pixels
+        .iter()
+        .enumerate()
+        .max_by(|a, b| luminance(*a.1).total_cmp(&luminance(*b.1)))
+        .map(|(i, _)| i)
+        .unwrap_or(0);
+    let u = ((brightest % panorama.width) as f32 + 0.5) / panorama.width as f32;
+    360.0 * (u - 0.5) - azimuth_deg
+}

@@ -3,5 +3,6 @@
 mod util;
 
 mod cv;
+mod estimate;
 mod io;
 mod render;
