@@ -2,7 +2,9 @@
 
 mod util;
 
+mod cli;
 mod cv;
 mod estimate;
 mod io;
+mod probe;
 mod render;

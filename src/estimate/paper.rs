@@ -1051,6 +1051,7 @@ mod tests {
                     roughness: w,
                     cs_a: (0..n).map(|i| lobe(i).map(|v| v * (1.0 - fres(i)))).collect(),
                     cs_b: (0..n).map(|i| lobe(i).map(|v| v * fres(i))).collect(),
+                    bright: vec![[0.0; 2]; n],
                 }
             })
             .collect();
@@ -1232,6 +1233,7 @@ mod tests {
                     roughness: w,
                     cs_a: normals.iter().map(|n| lobe(n).map(|v| v * (1.0 - fres(n)))).collect(),
                     cs_b: normals.iter().map(|n| lobe(n).map(|v| v * fres(n))).collect(),
+                    bright: vec![[0.0; 2]; normals.len()],
                 }
             })
             .collect();

@@ -1,0 +1,251 @@
+//! The `swatch` binary end to end: packages written whole, bad input rejected with a message
+//! naming the file and the problem, never a panic.
+
+use crate::util::scratch;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use swatch::image::{Mask, RgbImage};
+
+fn swatch(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_swatch")).args(args).output().expect("run swatch")
+}
+
+fn sample() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sample_capture")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn material(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("material.json")).expect("material.json")).expect("json")
+}
+
+fn no_staging_left(parent: &Path) {
+    for e in std::fs::read_dir(parent).expect("dir").flatten() {
+        let n = e.file_name().to_string_lossy().into_owned();
+        assert!(!n.contains(".staging-") && !n.contains(".old-"), "left behind: {n}");
+    }
+}
+
+#[test]
+fn estimate_writes_a_whole_package_for_the_bundled_capture() {
+    let dir = scratch("cli_package");
+    let out = dir.join("pkg");
+    let o = swatch(&["estimate", sample().to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary = String::from_utf8_lossy(&o.stdout);
+    assert!(summary.contains("specular_albedo") && summary.lines().count() == 1, "{summary}");
+    let j = material(&out);
+    assert_eq!(j["schema"], "swatch.material/1");
+    assert_eq!(j["brdf"]["model"], "cook-torrance-beckmann-schlick");
+    let rd: Vec<f64> = j["brdf"]["diffuse_albedo"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    // truth.json of the sample: [0.5, 0.1, 0.1], 0.04, 0.05
+    assert!((rd[0] - 0.5).abs() < 0.02 && (rd[1] - 0.1).abs() < 0.02, "{rd:?}");
+    assert!((j["brdf"]["specular_albedo"].as_f64().unwrap() - 0.04).abs() < 0.01);
+    assert!(!j["diagnostics"]["profile_loss"].as_array().unwrap().is_empty());
+    assert!(j["diagnostics"]["warnings"].is_array());
+    assert!(j["diagnostics"]["iterations"].as_u64().unwrap() > 0);
+    assert!(j["timings_ms"]["total"].as_f64().unwrap() > 0.0);
+    assert_eq!(j["estimator"]["method"], "robust");
+    assert_eq!(j["white_balance"]["source"], "none");
+    let sphere = swatch::io::read_radiance(&out.join("sphere.exr")).expect("sphere.exr");
+    assert!(sphere.pixels.iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
+    assert!(sphere.pixels.iter().any(|p| p[0] > 0.0));
+    let preview = image::open(out.join("preview.png")).expect("preview.png");
+    assert!(preview.width() > preview.height(), "exemplar and sphere side by side");
+    no_staging_left(&dir);
+    // A second run replaces the package whole.
+    let o = swatch(&["estimate", sample().to_str().unwrap(), "--out", out.to_str().unwrap(), "--speed", "fast"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(material(&out)["estimator"]["speed"], "fast");
+    no_staging_left(&dir);
+}
+
+#[test]
+fn paper_method_records_every_open_choice() {
+    let dir = scratch("cli_paper");
+    let out = dir.join("pkg");
+    let s = sample();
+    let o = swatch(&[
+        "estimate",
+        "--photo",
+        s.join("exemplar.exr").to_str().unwrap(),
+        "--mask",
+        s.join("mask.png").to_str().unwrap(),
+        "--probe",
+        s.join("probe.exr").to_str().unwrap(),
+        "--frontal",
+        "120,120,12,12",
+        "--method",
+        "paper",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j = material(&out);
+    assert_eq!(j["estimator"]["method"], "paper");
+    let p = &j["estimator"]["paper"];
+    for key in ["intensity", "top_k", "sphere_statistic", "target_bins", "a_photo", "a_sphere", "lambda", "simplex_rel"] {
+        assert!(!p[key].is_null(), "paper parameter {key} missing: {p}");
+    }
+    assert!(j["estimator"]["sphere_diameter"].as_u64().unwrap() > 0);
+    assert_eq!(j["diagnostics"]["diffuse_init_strategy"], "frontal");
+}
+
+/// Writes a photo, mask and probe into `dir` for the bad-input cases.
+fn write_inputs(dir: &Path, photo: &RgbImage, mask: &Mask, probe: &RgbImage) -> [PathBuf; 3] {
+    let (p, m, q) = (dir.join("photo.exr"), dir.join("mask.png"), dir.join("probe.exr"));
+    swatch::io::write_exr(&p, photo).unwrap();
+    swatch::io::write_mask_png(&m, mask).unwrap();
+    swatch::io::write_exr(&q, probe).unwrap();
+    [p, m, q]
+}
+
+fn run_estimate(files: &[PathBuf; 3], out: &Path) -> Output {
+    swatch(&[
+        "estimate",
+        "--photo",
+        files[0].to_str().unwrap(),
+        "--mask",
+        files[1].to_str().unwrap(),
+        "--probe",
+        files[2].to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ])
+}
+
+fn grey(w: usize, h: usize, v: f32) -> RgbImage {
+    RgbImage::from_pixels(w, h, vec![[v; 3]; w * h])
+}
+
+fn disc_mask(n: usize) -> Mask {
+    let mut m = Mask::filled(n, n, false);
+    for y in 0..n {
+        for x in 0..n {
+            let (dx, dy) = (x as f32 - n as f32 / 2.0, y as f32 - n as f32 / 2.0);
+            m.inside[y * n + x] = dx * dx + dy * dy < (n as f32 * 0.4).powi(2);
+        }
+    }
+    m
+}
+
+fn assert_fails(o: &Output, needles: &[&str]) {
+    assert!(!o.status.success(), "should have failed");
+    let e = stderr(o);
+    assert!(!e.contains("panicked"), "panicked: {e}");
+    for n in needles {
+        assert!(e.contains(n), "message {e:?} should mention {n:?}");
+    }
+}
+
+#[test]
+fn bad_inputs_get_clear_errors_and_leave_the_old_package_alone() {
+    let dir = scratch("cli_bad");
+    let out = dir.join("pkg");
+    // A good package first; every failure below must leave it untouched.
+    let o = swatch(&["estimate", sample().to_str().unwrap(), "--out", out.to_str().unwrap(), "--speed", "fast"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let before = std::fs::read(out.join("material.json")).unwrap();
+    let probe = grey(64, 32, 1.0);
+
+    let missing = [dir.join("nope.exr"), dir.join("nope.png"), dir.join("nope2.exr")];
+    assert_fails(&run_estimate(&missing, &out), &["nope.exr"]);
+
+    let f = write_inputs(&dir, &grey(40, 40, 0.5), &disc_mask(30), &probe);
+    assert_fails(&run_estimate(&f, &out), &["mask.png", "30x30", "40x40"]);
+
+    let f = write_inputs(&dir, &grey(40, 40, 0.5), &Mask::filled(40, 40, false), &probe);
+    assert_fails(&run_estimate(&f, &out), &["photo.exr", "empty"]);
+
+    let mut nan = grey(40, 40, 0.5);
+    nan.pixels[20 * 40 + 20] = [f32::NAN, 0.5, 0.5];
+    let f = write_inputs(&dir, &nan, &disc_mask(40), &probe);
+    assert_fails(&run_estimate(&f, &out), &["photo.exr", "NaN"]);
+
+    let f = write_inputs(&dir, &grey(40, 40, 0.5), &disc_mask(40), &grey(60, 40, 1.0));
+    assert_fails(&run_estimate(&f, &out), &["probe.exr", "twice as wide", "60x40"]);
+
+    let f = write_inputs(&dir, &grey(40, 40, 0.5), &disc_mask(40), &grey(64, 32, 0.0));
+    assert_fails(&run_estimate(&f, &out), &["probe.exr", "black"]);
+
+    std::fs::write(dir.join("photo.exr"), b"not an exr").unwrap();
+    assert_fails(&run_estimate(&f, &out), &["photo.exr"]);
+
+    assert_eq!(std::fs::read(out.join("material.json")).unwrap(), before, "old package changed");
+    no_staging_left(&dir);
+}
+
+#[test]
+fn negative_probe_texels_are_clamped_with_a_warning() {
+    let dir = scratch("cli_negative_probe");
+    let s = sample();
+    let mut probe = swatch::io::read_radiance(&s.join("probe.exr")).unwrap();
+    probe.pixels[100] = [-3.9e3, 2.0, 2.0];
+    let q = dir.join("probe.exr");
+    swatch::io::write_exr(&q, &probe).unwrap();
+    let out = dir.join("pkg");
+    let o = swatch(&[
+        "estimate",
+        "--photo",
+        s.join("exemplar.exr").to_str().unwrap(),
+        "--mask",
+        s.join("mask.png").to_str().unwrap(),
+        "--probe",
+        q.to_str().unwrap(),
+        "--speed",
+        "fast",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let w = material(&out)["diagnostics"]["warnings"].to_string();
+    assert!(w.contains("negative values") && w.contains("-3.9"), "{w}");
+}
+
+#[test]
+fn capture_toml_mistakes_name_the_key_and_line() {
+    let dir = scratch("cli_toml");
+    let cap = dir.join("cap");
+    std::fs::create_dir_all(&cap).unwrap();
+    for f in ["exemplar.exr", "mask.png", "probe.exr"] {
+        std::fs::copy(sample().join(f), cap.join(f)).unwrap();
+    }
+    std::fs::write(cap.join("capture.toml"), "[exemplar]\nroi = \"mask.png\"\n\n[probe]\nkind = \"equirect\"\nyaw_degs = 10.0\n").unwrap();
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+    assert_fails(&o, &["capture.toml", "line 6", "yaw_degs"]);
+    std::fs::write(cap.join("capture.toml"), "[probe]\nkind = \"equirect\"\nyaw_deg = \"ten\"\n").unwrap();
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+    assert_fails(&o, &["capture.toml", "line 3"]);
+    std::fs::write(cap.join("capture.toml"), "[exemplar]\nroi = \"mask.png\"\n").unwrap();
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+    assert_fails(&o, &["capture.toml", "probe"]);
+    assert!(!dir.join("pkg").exists());
+}
+
+#[test]
+fn render_writes_each_shape_and_rejects_unknown_ones() {
+    let dir = scratch("cli_render");
+    let mat = dir.join("m.json");
+    std::fs::write(&mat, r#"{"brdf": {"diffuse_albedo": [0.4, 0.2, 0.1], "specular_albedo": 0.04, "roughness": 0.1}}"#).unwrap();
+    let probe = sample().join("probe.exr");
+    for shape in ["sphere", "ellipsoid", "box"] {
+        let (img, m) = (dir.join(format!("{shape}.exr")), dir.join(format!("{shape}.png")));
+        let o = swatch(&[
+            "render", "--material", mat.to_str().unwrap(), "--probe", probe.to_str().unwrap(), "--shape", shape,
+            "--size", "48", "--out", img.to_str().unwrap(), "--mask", m.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let r = swatch::io::read_radiance(&img).unwrap();
+        let mask = swatch::io::read_mask(&m).unwrap();
+        assert_eq!((r.width, r.height), (48, 48));
+        assert!(mask.count() > 200, "{shape}: {} mask pixels", mask.count());
+    }
+    let o = swatch(&["render", "--material", mat.to_str().unwrap(), "--probe", probe.to_str().unwrap(), "--shape", "teapot", "--out", "x.exr"]);
+    assert_fails(&o, &["teapot"]);
+    std::fs::write(&mat, r#"{"brdf": {"diffuse_albedo": [1.4, 0.2, 0.1], "specular_albedo": 0.04, "roughness": 0.1}}"#).unwrap();
+    let o = swatch(&["render", "--material", mat.to_str().unwrap(), "--probe", probe.to_str().unwrap(), "--out", "x.exr"]);
+    assert_fails(&o, &["m.json", "[0, 1]"]);
+}
