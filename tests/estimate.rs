@@ -173,3 +173,39 @@ fn dev_set_errors_stay_within_measured_bounds() {
     assert!(ss / n < 0.025, "mean rho_s error {}", ss / n);
     assert!(sm / n < 0.03, "mean m error {}", sm / n);
 }
+
+/// The whole Table 3 parameter grid under park_repaired (sun behind the photographer's right
+/// shoulder), 320 px ellipsoid. The paper's own errors on its grid (Table 3): mean max-channel
+/// rho_d 0.0141, rho_s 0.0030, m 0.0106. swatch must do no worse on average here; measured
+/// (default setting, this test): 0.0026, 0.0014, 0.0032; the worst row's m is 35 % off (row 4,
+/// 0.0135 for 0.01).
+#[test]
+fn table3_grid_beats_the_papers_mean_errors() {
+    let shared = need_shared!();
+    let probe = staged_probe(&shared.join("data/hdri/park_repaired.exr"));
+    let rows = [
+        ([0.3, 0.05, 0.05], 0.06, 0.01),
+        ([0.3, 0.05, 0.05], 0.06, 0.05),
+        ([0.3, 0.05, 0.05], 0.06, 0.10),
+        ([0.5, 0.1, 0.1], 0.04, 0.01),
+        ([0.5, 0.1, 0.1], 0.04, 0.05),
+        ([0.5, 0.1, 0.1], 0.04, 0.10),
+        ([0.7, 0.2, 0.2], 0.02, 0.01),
+        ([0.7, 0.2, 0.2], 0.02, 0.05),
+        ([0.7, 0.2, 0.2], 0.02, 0.10),
+    ];
+    let (mut sd, mut ss, mut sm) = (0.0f32, 0.0f32, 0.0f32);
+    for (i, (rd, rs, m)) in rows.into_iter().enumerate() {
+        let truth = Brdf { diffuse_albedo: rd, specular_albedo: rs, roughness: m };
+        let est = round_trip(&probe, &truth, "ellipsoid", 320, 500 + i as u64);
+        let (d, s, _) = report(&format!("table 3 row {}", i + 1), &est.brdf, &truth);
+        sd += d;
+        ss += s;
+        sm += (est.brdf.roughness - m).abs();
+    }
+    let n = rows.len() as f32;
+    eprintln!("means: rho_d {:.4} rho_s {:.4} m {:.4}", sd / n, ss / n, sm / n);
+    assert!(sd / n < 0.0141, "mean rho_d error {}", sd / n);
+    assert!(ss / n < 0.0030, "mean rho_s error {}", ss / n);
+    assert!(sm / n < 0.0106, "mean m error {}", sm / n);
+}
