@@ -44,7 +44,7 @@ fn shared() -> Option<PathBuf> {
     p.is_dir().then_some(p)
 }
 
-fn table3_scenes(size: usize) -> Vec<Scene> {
+fn table3_scenes(size: usize, rows: usize) -> Vec<Scene> {
     let (path, label) = match shared() {
         Some(d) => (d.join("hdri/park_repaired.exr"), "park_repaired"),
         None => (Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sample_capture/probe.exr"), "sunset"),
@@ -57,11 +57,12 @@ fn table3_scenes(size: usize) -> Vec<Scene> {
     let shape = Shape::named("ellipsoid").expect("shape");
     TABLE3
         .iter()
+        .take(rows)
         .enumerate()
         .map(|(i, &(rd, rs, m, prd, prs, pm))| {
             let truth = Brdf { diffuse_albedo: rd, specular_albedo: rs, roughness: m };
-            let ss = std::env::var("SWATCH_BENCH_SS").ok().and_then(|v| v.parse().ok()).unwrap_or(4);
-            let (mut photo, mask) = render_shape_supersampled(&integ, &truth, &shape, size, ss);
+            // 2x2 samples per pixel: a box pixel filter, as a camera integrates.
+            let (mut photo, mask) = render_shape_supersampled(&integ, &truth, &shape, size, 2);
             swatch::synth::add_shot_noise(&mut photo, &mask, 1000.0, 17 + i as u64);
             Scene {
                 name: format!("table3 row {} ({label}, ellipsoid {size}px)", i + 1),
@@ -122,11 +123,10 @@ fn main() {
         (Method::Robust, Speed::Accurate),
         (Method::Paper, Speed::Default),
     ];
-    let mut scenes = table3_scenes(384);
+    let mut scenes = table3_scenes(384, TABLE3.len());
     scenes.extend(devset_scenes());
     {
-        let mut big = table3_scenes(716);
-        big.truncate(2);
+        let mut big = table3_scenes(716, 2);
         for s in &mut big {
             s.name = s.name.replace("table3", "timing 716x716,");
         }

@@ -176,8 +176,7 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
     est.timings_ms.insert("read".into(), read_ms);
     let t = std::time::Instant::now();
     let size = preview_size(&mask);
-    let (sphere, sphere_mask) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
-    let _ = sphere_mask;
+    let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
     est.timings_ms.insert("preview".into(), t.elapsed().as_secs_f64() * 1e3);
     let wb = WhiteBalance { source: "none", gains: [1.0; 3] };
     let json = MaterialJson::new(&inputs.name, &est, &settings, wb, &probe_warnings);

@@ -86,7 +86,6 @@ pub fn prepare(photo: &RgbImage, mask: &Mask, params: &PrefilterParams, photo_pa
         return Err(Error::invalid(photo_path, "the mask selects no pixel of the photo (it is empty)"));
     }
     let mut bad = 0usize;
-    let mut negative = 0usize;
     let mut max_value = 0.0f32;
     for (p, &m) in photo.pixels.iter().zip(&mask.inside) {
         if !m {
@@ -95,8 +94,6 @@ pub fn prepare(photo: &RgbImage, mask: &Mask, params: &PrefilterParams, photo_pa
         for &c in p {
             if !c.is_finite() {
                 bad += 1;
-            } else if c < 0.0 {
-                negative += 1;
             } else {
                 max_value = max_value.max(c);
             }
@@ -108,7 +105,8 @@ pub fn prepare(photo: &RgbImage, mask: &Mask, params: &PrefilterParams, photo_pa
             format!("{bad} channel values inside the mask are NaN or infinite; the photo's radiance must be finite"),
         ));
     }
-    // Strongly negative radiance is not noise around zero but a broken file.
+    // Slightly negative values are noise around zero and are clamped; many negative pixels
+    // mean the file is not linear radiance.
     let mut sane = photo.clone();
     let mut neg_lum = 0usize;
     for (p, &m) in sane.pixels.iter_mut().zip(&mask.inside) {
@@ -129,7 +127,6 @@ pub fn prepare(photo: &RgbImage, mask: &Mask, params: &PrefilterParams, photo_pa
             format!("{neg_lum} of {inside} pixels inside the mask have negative radiance; is this a linear HDR photo?"),
         ));
     }
-    let _ = negative;
     let clipped = sane
         .pixels
         .iter()
