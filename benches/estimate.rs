@@ -132,8 +132,10 @@ fn main() {
         }
         scenes.extend(big);
     }
-    // Mean absolute errors over Table 3 rows per setting: (max-channel rho_d, rho_s, m, time).
+    // Mean absolute errors per setting: (max-channel rho_d, rho_s, m, time, count), over the
+    // Table 3 rows and over the dev set.
     let mut table3_sum = vec![(0f64, 0f64, 0f64, 0f64, 0usize); settings.len()];
+    let mut devset_sum = vec![(0f64, 0f64, 0f64, 0f64, 0usize); settings.len()];
     let mut paper_sum = (0f64, 0f64, 0f64, 0usize);
     for scene in &scenes {
         if filter.as_ref().is_some_and(|f| !scene.name.contains(f.as_str())) {
@@ -166,8 +168,14 @@ fn main() {
                         b.specular_albedo,
                         b.roughness
                     );
-                    if scene.name.starts_with("table3") {
-                        let a = &mut table3_sum[si];
+                    let bucket = if scene.name.starts_with("table3") {
+                        Some(&mut table3_sum[si])
+                    } else if scene.name.starts_with("dev_") {
+                        Some(&mut devset_sum[si])
+                    } else {
+                        None
+                    };
+                    if let Some(a) = bucket {
                         a.0 += e.0.iter().cloned().fold(0.0, f32::max) as f64;
                         a.1 += e.1 as f64;
                         a.2 += e.2 as f64;
@@ -181,17 +189,23 @@ fn main() {
         if let Some(p) = &scene.paper {
             let e = errors(p, t);
             println!("{:<18} {:>8}  {}", "paper Table 3", "-", fmt_err(&e));
+            if !scene.name.starts_with("table3") {
+                continue;
+            }
             paper_sum.0 += e.0.iter().cloned().fold(0.0, f32::max) as f64;
             paper_sum.1 += e.1 as f64;
             paper_sum.2 += e.2 as f64;
             paper_sum.3 += 1;
         }
     }
-    if paper_sum.3 > 0 {
-        println!("\n## Table 3 grid, mean absolute error over {} rows", paper_sum.3);
+    let summary = |title: &str, sums: &[(f64, f64, f64, f64, usize)]| {
+        if sums.iter().all(|a| a.4 == 0) {
+            return;
+        }
+        println!("\n## {title}, mean absolute error");
         println!("{:<18} {:>8}  {:>14} {:>9} {:>9}", "setting", "mean ms", "max-ch rho_d", "rho_s", "m");
         for (si, &(method, speed)) in settings.iter().enumerate() {
-            let a = table3_sum[si];
+            let a = sums[si];
             if a.4 > 0 {
                 let n = a.4 as f64;
                 println!(
@@ -204,6 +218,10 @@ fn main() {
                 );
             }
         }
+    };
+    summary("Dev set (independent path tracer)", &devset_sum);
+    summary("Table 3 grid (swatch's renders)", &table3_sum);
+    if paper_sum.3 > 0 {
         let n = paper_sum.3 as f64;
         println!("{:<18} {:>8}  {:>14.4} {:>9.4} {:>9.4}", "paper (its data)", "-", paper_sum.0 / n, paper_sum.1 / n, paper_sum.2 / n);
     }
