@@ -127,13 +127,14 @@ impl CaptureSpec {
         if self.probe.kind == ProbeKind::Mirrorball {
             match self.probe.circle {
                 None => return Err(Error::invalid(path, "[probe] kind = \"mirrorball\" needs circle = [cx, cy, r]")),
-                Some([_, _, r]) if !(r > 0.0) => {
+                Some([_, _, r]) if r.is_nan() || r <= 0.0 => {
                     return Err(Error::invalid(path, format!("[probe] circle radius must be positive, got {r}")))
                 }
                 _ => {}
             }
         }
-        if !(self.probe.ball_reflectance > 0.0 && self.probe.ball_reflectance <= 1.0) {
+        let k = self.probe.ball_reflectance;
+        if k.is_nan() || k <= 0.0 || k > 1.0 {
             return Err(Error::invalid(
                 path,
                 format!("[probe] ball_reflectance must be in (0, 1], got {}", self.probe.ball_reflectance),

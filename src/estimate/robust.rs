@@ -115,7 +115,7 @@ impl PhotoCloud {
             }
             if map.len() <= max_points.max(1) {
                 let mut cells: Vec<_> = map.into_iter().collect();
-                cells.sort_by(|a, b| a.0.cmp(&b.0));
+                cells.sort_by_key(|c| c.0);
                 break cells.into_iter().map(|(_, (s, n))| ((s / n).to_array(), n)).unzip::<_, _, Vec<_>, Vec<_>>();
             }
             cell *= 1.25;
