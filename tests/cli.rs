@@ -165,6 +165,9 @@ fn bad_inputs_get_clear_errors_and_leave_the_old_package_alone() {
     let f = write_inputs(&dir, &nan, &disc_mask(40), &probe);
     assert_fails(&run_estimate(&f, &out), &["photo.exr", "NaN"]);
 
+    let f = write_inputs(&dir, &grey(40, 40, 0.0), &disc_mask(40), &probe);
+    assert_fails(&run_estimate(&f, &out), &["photo.exr", "black"]);
+
     let f = write_inputs(&dir, &grey(40, 40, -0.5), &disc_mask(40), &probe);
     assert_fails(&run_estimate(&f, &out), &["photo.exr", "negative radiance"]);
 

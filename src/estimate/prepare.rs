@@ -127,6 +127,12 @@ pub fn prepare(photo: &RgbImage, mask: &Mask, params: &PrefilterParams, photo_pa
             format!("{neg_lum} of {inside} pixels inside the mask have negative radiance; is this a linear HDR photo?"),
         ));
     }
+    if max_value <= 0.0 {
+        return Err(Error::invalid(
+            photo_path,
+            "the photo is black inside the mask: no radiance to estimate from (check the exposure and the mask)",
+        ));
+    }
     let clipped = sane
         .pixels
         .iter()
