@@ -173,8 +173,17 @@ pub struct CaptureFiles {
     pub exemplar: PathBuf,
     /// Merged probe (.exr or .hdr).
     pub probe: PathBuf,
-    /// Mask.
-    pub mask: PathBuf,
+    /// Region of interest.
+    pub roi: Roi,
+}
+
+/// Where the region of interest comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Roi {
+    /// A mask image (white = exemplar).
+    Mask(PathBuf),
+    /// A polygon in exemplar pixels.
+    Polygon(Vec<[f64; 2]>),
 }
 
 /// Finds `exemplar.exr|.hdr`, `probe.exr|.hdr` and the ROI mask of a capture folder.
@@ -188,12 +197,23 @@ pub fn merged_files(dir: &Path, spec: &CaptureSpec) -> Result<CaptureFiles> {
                 Error::invalid(dir, format!("no {stem}.exr or {stem}.hdr in the capture folder (bracketed {stem}/ folders need `swatch process`)"))
             })
     };
-    if spec.exemplar.polygon.is_some() {
-        return Err(Error::invalid(dir.join("capture.toml"), "[exemplar] polygon is not supported yet: give roi = \"mask.png\""));
-    }
-    let mask = dir.join(&spec.exemplar.roi);
-    if !mask.is_file() {
-        return Err(Error::invalid(&mask, "the region-of-interest mask named by [exemplar] roi does not exist"));
-    }
-    Ok(CaptureFiles { exemplar: find("exemplar")?, probe: find("probe")?, mask })
+    let roi = match &spec.exemplar.polygon {
+        Some(points) => {
+            if points.len() < 3 || points.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(Error::invalid(
+                    dir.join("capture.toml"),
+                    "[exemplar] polygon needs at least three finite [x, y] points",
+                ));
+            }
+            Roi::Polygon(points.clone())
+        }
+        None => {
+            let mask = dir.join(&spec.exemplar.roi);
+            if !mask.is_file() {
+                return Err(Error::invalid(&mask, "the region-of-interest mask named by [exemplar] roi does not exist"));
+            }
+            Roi::Mask(mask)
+        }
+    };
+    Ok(CaptureFiles { exemplar: find("exemplar")?, probe: find("probe")?, roi })
 }

@@ -1,7 +1,7 @@
 //! The command line: `swatch estimate` and `swatch render`. Parses, resolves inputs, calls the
 //! stages and prints one summary line; no algorithm lives here.
 
-use crate::capture::{merged_files, CaptureSpec, ProbeKind};
+use crate::capture::{merged_files, CaptureSpec, ProbeKind, Roi};
 use crate::error::{Error, Result};
 use crate::estimate::{self, EstimatorSettings, Frontal, Method, Speed};
 use crate::image::Mask;
@@ -108,7 +108,7 @@ pub fn run(cli: Cli) -> Result<()> {
 struct Inputs {
     name: String,
     photo: PathBuf,
-    mask: PathBuf,
+    roi: Roi,
     probe: PathBuf,
     layout: ProbeLayout,
     frontal: Option<[u32; 4]>,
@@ -134,7 +134,7 @@ fn resolve(a: &EstimateArgs) -> Result<Inputs> {
         return Ok(Inputs {
             name,
             photo: files.exemplar,
-            mask: files.mask,
+            roi: files.roi,
             probe: files.probe,
             layout,
             frontal: a.frontal.or(spec.exemplar.frontal),
@@ -148,7 +148,7 @@ fn resolve(a: &EstimateArgs) -> Result<Inputs> {
     Ok(Inputs {
         name,
         photo,
-        mask: need(&a.mask, "--mask")?,
+        roi: Roi::Mask(need(&a.mask, "--mask")?),
         probe: need(&a.probe, "--probe")?,
         layout: ProbeLayout::Equirect { yaw_deg: a.yaw },
         frontal: a.frontal,
@@ -160,13 +160,26 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
     let out = a.out.clone().unwrap_or_else(|| Path::new("out").join(&inputs.name));
     let t0 = std::time::Instant::now();
     let photo = io::read_radiance(&inputs.photo)?;
-    let mask = io::read_mask(&inputs.mask)?;
-    if (photo.width, photo.height) != (mask.width, mask.height) {
-        return Err(Error::invalid(
-            &inputs.mask,
-            format!("the mask is {}x{} but the photo {} is {}x{}", mask.width, mask.height, inputs.photo.display(), photo.width, photo.height),
-        ));
-    }
+    let mask = match &inputs.roi {
+        Roi::Mask(path) => {
+            let mask = io::read_mask(path)?;
+            if (photo.width, photo.height) != (mask.width, mask.height) {
+                return Err(Error::invalid(
+                    path,
+                    format!(
+                        "the mask is {}x{} but the photo {} is {}x{}",
+                        mask.width,
+                        mask.height,
+                        inputs.photo.display(),
+                        photo.width,
+                        photo.height
+                    ),
+                ));
+            }
+            mask
+        }
+        Roi::Polygon(points) => Mask::from_polygon(photo.width, photo.height, points),
+    };
     let (probe, probe_warnings) = load_probe(&inputs.probe, inputs.layout)?;
     let read_ms = t0.elapsed().as_secs_f64() * 1e3;
     let integrator = Integrator::new(&probe);

@@ -63,6 +63,34 @@ impl Mask {
         Self { width, height, inside: vec![value; width * height] }
     }
 
+    /// Rasterises a polygon given in pixel coordinates (x right, y down, pixel centres at
+    /// +0.5): a pixel is inside when its centre is, by the even-odd rule.
+    pub fn from_polygon(width: usize, height: usize, polygon: &[[f64; 2]]) -> Self {
+        let mut m = Self::filled(width, height, false);
+        if polygon.len() < 3 {
+            return m;
+        }
+        for y in 0..height {
+            let py = y as f64 + 0.5;
+            // Crossings of this row's centre line with the polygon's edges.
+            let mut xs: Vec<f64> = polygon
+                .iter()
+                .zip(polygon.iter().cycle().skip(1))
+                .filter(|(a, b)| (a[1] <= py) != (b[1] <= py))
+                .map(|(a, b)| a[0] + (py - a[1]) / (b[1] - a[1]) * (b[0] - a[0]))
+                .collect();
+            xs.sort_by(|a, b| a.total_cmp(b));
+            for pair in xs.chunks_exact(2) {
+                let x0 = (pair[0] - 0.5).ceil().max(0.0) as usize;
+                let x1 = ((pair[1] - 0.5).ceil().max(0.0) as usize).min(width);
+                for x in x0..x1 {
+                    m.inside[y * width + x] = true;
+                }
+            }
+        }
+        m
+    }
+
     /// Number of pixels inside the mask.
     pub fn count(&self) -> usize {
         self.inside.iter().filter(|&&b| b).count()

@@ -255,3 +255,32 @@ fn render_writes_each_shape_and_rejects_unknown_ones() {
     let o = swatch(&["render", "--material", mat.to_str().unwrap(), "--probe", probe.to_str().unwrap(), "--out", "x.exr"]);
     assert_fails(&o, &["m.json", "[0, 1]"]);
 }
+
+#[test]
+fn a_polygon_region_of_interest_works_like_a_mask() {
+    let square = swatch::image::Mask::from_polygon(10, 8, &[[2.0, 1.0], [7.0, 1.0], [7.0, 6.0], [2.0, 6.0]]);
+    assert_eq!(square.count(), 25, "pixel centres inside a 5x5 square");
+    assert!(square.inside[1 * 10 + 2] && !square.inside[1 * 10 + 7] && !square.inside[6 * 10 + 2]);
+    let tri = swatch::image::Mask::from_polygon(200, 200, &[[0.0, 0.0], [200.0, 0.0], [0.0, 200.0]]);
+    assert!((tri.count() as f64 - 20_000.0).abs() < 250.0, "triangle area {}", tri.count());
+
+    let dir = scratch("cli_polygon");
+    let cap = dir.join("cap");
+    std::fs::create_dir_all(&cap).unwrap();
+    for f in ["exemplar.exr", "probe.exr"] {
+        std::fs::copy(sample().join(f), cap.join(f)).unwrap();
+    }
+    // The sample ellipsoid's interior, as an octagon well inside its outline.
+    std::fs::write(
+        cap.join("capture.toml"),
+        "[exemplar]\npolygon = [[80, 90], [128, 70], [176, 90], [196, 128], [176, 166], [128, 186], [80, 166], [60, 128]]\n\n[probe]\nkind = \"equirect\"\n",
+    )
+    .unwrap();
+    let out = dir.join("pkg");
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", out.to_str().unwrap(), "--speed", "fast"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rd = material(&out)["brdf"]["diffuse_albedo"][0].as_f64().unwrap();
+    assert!((rd - 0.5).abs() < 0.03, "rho_d red {rd}");
+    std::fs::write(cap.join("capture.toml"), "[exemplar]\npolygon = [[1, 2], [3, 4]]\n[probe]\nkind = \"equirect\"\n").unwrap();
+    assert_fails(&swatch(&["estimate", cap.to_str().unwrap(), "--out", out.to_str().unwrap()]), &["capture.toml", "three"]);
+}
