@@ -209,3 +209,29 @@ fn table3_grid_beats_the_papers_mean_errors() {
     assert!(ss / n < 0.0030, "mean rho_s error {}", ss / n);
     assert!(sm / n < 0.0106, "mean m error {}", sm / n);
 }
+
+/// Closed-form check of the robust fit: photo colours that ARE the analysis sphere's colours
+/// at known albedos make the loss zero there, and Gauss-Newton must return to them from a
+/// perturbed start.
+#[test]
+fn robust_fit_returns_to_exact_albedos_on_noise_free_sphere_colours() {
+    use swatch::estimate::robust::{fit, PhotoCloud, RobustParams, SphereSamples};
+    use swatch::render::{diffuse_basis, AnalysisSphere};
+    let probe = sample_probe();
+    let integ = Integrator::new(&probe);
+    let params = RobustParams::default();
+    let sphere = AnalysisSphere::new(44);
+    let cd = diffuse_basis(&integ, &sphere.normals);
+    let samples = SphereSamples::render(&integ, &sphere, &cd, 0.05, &params);
+    let (rd, rs) = ([0.45f32, 0.25, 0.12], 0.05f32);
+    let colours = samples.radiance(rd, rs);
+    let cloud = PhotoCloud::new(&colours, 0.0, 100_000);
+    let start = glam::Vec4::new(0.5, 0.22, 0.15, 0.03);
+    let f = fit(&cloud, &samples, start, 1.0, &params);
+    eprintln!("fit {:?} {} loss {} in {} iterations", f.diffuse_albedo, f.specular_albedo, f.loss, f.iterations);
+    for k in 0..3 {
+        assert!((f.diffuse_albedo[k] - rd[k]).abs() < 2e-3, "{:?}", f.diffuse_albedo);
+    }
+    assert!((f.specular_albedo - rs).abs() < 2e-3, "{}", f.specular_albedo);
+    assert!(f.loss < 1e-2, "loss {}", f.loss);
+}
