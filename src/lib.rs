@@ -4,8 +4,8 @@
 //!
 //! Modules in data-flow order: images and files (`image`, `io`, `cv`), the capture description
 //! (`capture`), the light probe (`probe`), the reflectance model (`brdf`), rendering under the
-//! probe (`render`), the estimator (`estimate`), the material package (`package`) and the
-//! command line (`cli`).
+//! probe (`render`), mesostructure exemplars (`mesostructure`), the estimator (`estimate`), the
+//! material package (`package`) and the command line (`cli`).
 
 #![deny(unsafe_code)]
 #![warn(missing_docs, missing_debug_implementations)]
@@ -18,6 +18,7 @@ pub mod capture;
 pub mod probe;
 pub mod brdf;
 pub mod render;
+pub mod mesostructure;
 pub mod synth;
 pub mod estimate;
 pub mod package;
