@@ -8,3 +8,4 @@ mod estimate;
 mod io;
 mod probe;
 mod render;
+mod mesostructure;

@@ -1,0 +1,258 @@
+//! The exemplar library on disk: `manifest.toml` in a calibration folder (normally
+//! `calib/mesostructure/` of the crate) naming each exemplar's normal map and specular-occlusion
+//! map, and the loader that decodes a named exemplar into unit tangent-space normals and an
+//! occlusion scale. Bad files give errors naming the file; nothing here panics.
+
+use std::path::{Path, PathBuf};
+
+use glam::Vec3;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// File name of the manifest inside the calibration folder.
+pub const MANIFEST: &str = "manifest.toml";
+
+/// The crate's own exemplar folder, `calib/mesostructure` (a compile-time path).
+pub fn default_calib_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("calib").join("mesostructure")
+}
+
+/// One mesostructure exemplar, decoded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MesoExemplar {
+    /// Library name, as in the manifest.
+    pub name: String,
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// Row-major unit normals in tangent space: +x towards increasing column, +y towards
+    /// decreasing row (OpenGL convention, whatever the file's), +z out of the surface (z > 0).
+    pub normals: Vec<Vec3>,
+    /// Row-major specular-occlusion scale in [0, 1] (1 = unoccluded): multiplies the
+    /// specular albedo.
+    pub occlusion: Vec<f32>,
+}
+
+impl MesoExemplar {
+    /// Normal at column `x`, row `y`, wrapping periodically (the maps tile).
+    pub fn normal_at(&self, x: i64, y: i64) -> Vec3 {
+        self.normals[self.wrap(x, y)]
+    }
+
+    /// Occlusion at column `x`, row `y`, wrapping periodically.
+    pub fn occlusion_at(&self, x: i64, y: i64) -> f32 {
+        self.occlusion[self.wrap(x, y)]
+    }
+
+    fn wrap(&self, x: i64, y: i64) -> usize {
+        let c = x.rem_euclid(self.width as i64) as usize;
+        let r = y.rem_euclid(self.height as i64) as usize;
+        r * self.width + c
+    }
+}
+
+/// How a normal map file stores the y component in its green channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Green {
+    /// Green = +y, up in the image (OpenGL).
+    #[serde(rename = "+y")]
+    Up,
+    /// Green = -y, i.e. +y is down the image (DirectX).
+    #[serde(rename = "-y")]
+    Down,
+}
+
+/// The integrability check that decided an entry's green convention (see
+/// [`super::derive::curl_ratio`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GreenCheck {
+    /// Curl ratio with the green channel read as +y (0 = integrable, 1.41 = wrong sign).
+    pub curl_ratio_green_up: f64,
+    /// Curl ratio with the green channel read as -y.
+    pub curl_ratio_green_down: f64,
+}
+
+/// One manifest entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ManifestEntry {
+    /// Library name, used by [`load`].
+    pub name: String,
+    /// What the texture looks like (leather-like, fabric-like, ...).
+    pub description: String,
+    /// Normal map file, relative to the calibration folder (8-bit RGB, n = 2 rgb - 1).
+    pub normal_map: String,
+    /// Specular-occlusion file, relative to the calibration folder (8-bit grey, linear 0..1).
+    pub occlusion_map: String,
+    /// Where the normal map came from.
+    pub source: String,
+    /// Licence of the source (SPDX identifier).
+    pub licence: String,
+    /// Green-channel convention of `normal_map`.
+    pub green: Green,
+    /// The numbers that decided `green`.
+    pub green_check: GreenCheck,
+    /// Columns of both maps.
+    pub width: usize,
+    /// Rows of both maps.
+    pub height: usize,
+    /// Feature scale in pixels (see [`super::derive::feature_scale_px`]).
+    pub feature_scale_px: f32,
+    /// Horizon search radius of the occlusion, pixels.
+    pub occlusion_radius_px: f32,
+    /// Azimuths of the occlusion's horizon search.
+    pub occlusion_directions: usize,
+    /// How the occlusion map was derived, in words.
+    pub occlusion_method: String,
+    /// Mean of the stored occlusion map (after 8-bit quantisation).
+    pub occlusion_mean: f32,
+    /// Minimum of the stored occlusion map.
+    pub occlusion_min: f32,
+}
+
+/// The manifest: every exemplar the folder ships.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Entries, in library order.
+    pub exemplar: Vec<ManifestEntry>,
+}
+
+impl Manifest {
+    /// The entry called `name`, if any.
+    pub fn get(&self, name: &str) -> Option<&ManifestEntry> {
+        self.exemplar.iter().find(|e| e.name == name)
+    }
+}
+
+fn read_bytes(path: &Path) -> Result<Vec<u8>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, "reading", e))?;
+    if bytes.is_empty() {
+        return Err(Error::invalid(path, "file is empty (0 bytes)"));
+    }
+    Ok(bytes)
+}
+
+/// Reads `calib_dir/manifest.toml`.
+pub fn read_manifest(calib_dir: &Path) -> Result<Manifest> {
+    let path = calib_dir.join(MANIFEST);
+    let bytes = read_bytes(&path)?;
+    let text = std::str::from_utf8(&bytes)
+        .map_err(|e| Error::invalid(&path, format!("not UTF-8 text: {e}")))?;
+    let manifest: Manifest = toml::from_str(text)
+        .map_err(|e| Error::invalid(&path, format!("not a mesostructure manifest: {e}")))?;
+    for (i, e) in manifest.exemplar.iter().enumerate() {
+        if manifest.exemplar[..i].iter().any(|o| o.name == e.name) {
+            return Err(Error::invalid(&path, format!("exemplar {:?} is listed twice", e.name)));
+        }
+    }
+    Ok(manifest)
+}
+
+fn decode(path: &Path) -> Result<image::DynamicImage> {
+    let bytes = read_bytes(path)?;
+    image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, "reading", e))?
+        .decode()
+        .map_err(|e| Error::invalid(path, format!("not a readable image: {e}")))
+}
+
+/// Decodes a tangent-space normal map (n = 2 rgb - 1, any bit depth, alpha ignored) into unit
+/// normals in the OpenGL convention, flipping y when the file is `Green::Down`. Returns
+/// `(width, height, normals)`; a pixel that is not a plausible outward normal is an error.
+pub fn read_normal_map(path: &Path, green: Green) -> Result<(usize, usize, Vec<Vec3>)> {
+    let rgb = decode(path)?.into_rgb32f();
+    let (width, height) = (rgb.width() as usize, rgb.height() as usize);
+    let flip = if green == Green::Down { -1.0 } else { 1.0 };
+    let mut normals = Vec::with_capacity(width * height);
+    for (i, p) in rgb.pixels().enumerate() {
+        let [r, g, b] = p.0;
+        let n = Vec3::new(2.0 * r - 1.0, flip * (2.0 * g - 1.0), 2.0 * b - 1.0);
+        let len = n.length();
+        // Downsampled maps store averaged, hence shortened, normals (lengths down to ~0.3 in
+        // the shipped sources): the direction is what counts. Near zero or pointing inwards,
+        // the file is not a tangent-space normal map.
+        if !(len > 0.1 && n.z > 0.0) {
+            return Err(Error::invalid(
+                path,
+                format!(
+                    "pixel ({}, {}) is not an outward tangent-space normal: rgb {:?}",
+                    i % width.max(1),
+                    i / width.max(1),
+                    [r, g, b]
+                ),
+            ));
+        }
+        normals.push(n / len);
+    }
+    if width == 0 || height == 0 {
+        return Err(Error::invalid(path, "image has no pixels"));
+    }
+    Ok((width, height, normals))
+}
+
+/// Decodes a specular-occlusion map (grey, or the luma of colour; 0 black .. 1 white, linear).
+pub fn read_occlusion_map(path: &Path) -> Result<(usize, usize, Vec<f32>)> {
+    let luma = decode(path)?.to_luma32f();
+    let (width, height) = (luma.width() as usize, luma.height() as usize);
+    let occ: Vec<f32> = luma.into_raw().into_iter().map(|v| v.clamp(0.0, 1.0)).collect();
+    if width == 0 || height == 0 {
+        return Err(Error::invalid(path, "image has no pixels"));
+    }
+    Ok((width, height, occ))
+}
+
+/// Writes an occlusion map (values clamped to [0, 1]) as an 8-bit linear grey PNG, best
+/// compression.
+pub fn write_occlusion_png(path: &Path, width: usize, height: usize, occ: &[f32]) -> Result<()> {
+    if width.checked_mul(height) != Some(occ.len()) {
+        return Err(Error::Usage(format!(
+            "write_occlusion_png: {} values do not fill {width}x{height}",
+            occ.len()
+        )));
+    }
+    let (w, h) = match (u32::try_from(width), u32::try_from(height)) {
+        (Ok(w), Ok(h)) => (w, h),
+        _ => return Err(Error::Usage(format!("write_occlusion_png: {width}x{height} too large"))),
+    };
+    let bytes: Vec<u8> = occ.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder;
+    let file = std::fs::File::create(path).map_err(|e| Error::io(path, "creating", e))?;
+    let mut out = std::io::BufWriter::new(file);
+    PngEncoder::new_with_quality(&mut out, CompressionType::Best, FilterType::Adaptive)
+        .write_image(&bytes, w, h, image::ExtendedColorType::L8)
+        .map_err(|e| Error::invalid(path, format!("cannot write PNG: {e}")))?;
+    std::io::Write::flush(&mut out).map_err(|e| Error::io(path, "writing", e))
+}
+
+/// Loads exemplar `name` from `calib_dir` (normally [`default_calib_dir`]): reads the
+/// manifest, decodes both maps, and checks them against the manifest's size.
+pub fn load(calib_dir: &Path, name: &str) -> Result<MesoExemplar> {
+    let manifest = read_manifest(calib_dir)?;
+    let entry = manifest.get(name).ok_or_else(|| {
+        let names: Vec<&str> = manifest.exemplar.iter().map(|e| e.name.as_str()).collect();
+        Error::invalid(
+            calib_dir.join(MANIFEST),
+            format!("no exemplar named {name:?} (the library has {names:?})"),
+        )
+    })?;
+    let normal_path = calib_dir.join(&entry.normal_map);
+    let (width, height, normals) = read_normal_map(&normal_path, entry.green)?;
+    if (width, height) != (entry.width, entry.height) {
+        return Err(Error::invalid(
+            &normal_path,
+            format!("{width}x{height}, but the manifest says {}x{}", entry.width, entry.height),
+        ));
+    }
+    let occ_path = calib_dir.join(&entry.occlusion_map);
+    let (ow, oh, occlusion) = read_occlusion_map(&occ_path)?;
+    if (ow, oh) != (width, height) {
+        return Err(Error::invalid(
+            &occ_path,
+            format!("{ow}x{oh}, but the normal map {} is {width}x{height}", normal_path.display()),
+        ));
+    }
+    Ok(MesoExemplar { name: entry.name.clone(), width, height, normals, occlusion })
+}
