@@ -1,5 +1,7 @@
-//! The one place swatch calls OpenCV: conversion between [`RgbImage`] and `Mat`, and the
-//! image filters built on it (edge-preserving bilateral filter, 2x area downsampling).
+//! The one place swatch calls OpenCV: conversion between [`RgbImage`] and `Mat`, the image
+//! filters built on it (edge-preserving bilateral filter, 2x area downsampling), and the HDR
+//! photo-module calls the merge stage builds on (`CalibrateDebevec`, `MergeDebevec` as the
+//! reference merge, `AlignMTB`).
 //!
 //! Images cross into OpenCV as continuous `CV_32FC3` mats with the channels kept in swatch's
 //! R, G, B order (no BGR swap): the operations here treat the three channels alike, so the
@@ -8,8 +10,11 @@
 //! OpenCV exceptions.
 
 use opencv::core::{self, Mat, MatTraitConst as _, MatTraitConstManual as _, MatTraitManual as _};
-use opencv::core::{Scalar, Size, Vec3f};
+use opencv::boxed_ref::BoxedRef;
+use opencv::core::{Scalar, Size, Vec3b, Vec3f, Vector};
 use opencv::imgproc;
+use opencv::photo::{self, AlignMTBTrait as _, MergeDebevecTrait as _};
+use opencv::prelude::CalibrateCRFTrait as _;
 
 use crate::error::{Error, Result};
 use crate::image::RgbImage;
@@ -140,4 +145,146 @@ fn mat_dims(img: &RgbImage) -> Result<(i32, i32)> {
             Err(Error::Usage(format!("image {}x{} is too large for OpenCV", img.width, img.height)))
         }
     }
+}
+
+/// Borrows interleaved 8-bit R, G, B samples (`width * height * 3` bytes, row-major) as a
+/// `CV_8UC3` `Mat` without copying.
+fn rgb8_mat(data: &[u8], width: usize, height: usize) -> Result<BoxedRef<'_, Mat>> {
+    let (rows, cols) = dims(width, height)?;
+    if data.len() != width * height * 3 {
+        return Err(Error::Usage(format!(
+            "8-bit RGB image claims {width}x{height} but holds {} bytes",
+            data.len()
+        )));
+    }
+    Mat::new_rows_cols_with_bytes::<Vec3b>(rows, cols, data).map_err(Error::cv("Mat::new_rows_cols_with_bytes"))
+}
+
+/// `(rows, cols)` for OpenCV: non-empty and fitting in `i32`.
+fn dims(width: usize, height: usize) -> Result<(i32, i32)> {
+    if width == 0 || height == 0 {
+        return Err(Error::Usage(format!("empty {width}x{height} image given to OpenCV")));
+    }
+    match (i32::try_from(height), i32::try_from(width)) {
+        (Ok(rows), Ok(cols)) => Ok((rows, cols)),
+        _ => Err(Error::Usage(format!("image {width}x{height} is too large for OpenCV"))),
+    }
+}
+
+/// A stack of same-size 8-bit RGB exposures and their exposure times, borrowed for OpenCV's
+/// photo module.
+fn exposure_stack<'a>(
+    images: &[&'a [u8]],
+    width: usize,
+    height: usize,
+    times: &[f32],
+) -> Result<Vector<BoxedRef<'a, Mat>>> {
+    if images.len() != times.len() {
+        return Err(Error::Usage(format!("{} images but {} exposure times", images.len(), times.len())));
+    }
+    if images.is_empty() {
+        return Err(Error::Usage("no images given to OpenCV".into()));
+    }
+    if let Some(t) = times.iter().find(|t| !(t.is_finite() && **t > 0.0)) {
+        return Err(Error::Usage(format!("exposure times must be finite and positive, got {t}")));
+    }
+    let mut stack = Vector::<BoxedRef<'a, Mat>>::new();
+    for img in images {
+        stack.push(rgb8_mat(img, width, height)?);
+    }
+    Ok(stack)
+}
+
+/// OpenCV `CalibrateDebevec`: recovers the camera response (linear value, up to one scale per
+/// channel that puts code 128 at 1, for each 8-bit code 0..=255) from 8-bit RGB exposures of
+/// one static scene (`width * height * 3` bytes each, R, G, B interleaved) and their exposure
+/// times (any consistent unit; only ratios matter). `samples` pixel locations on a grid (or
+/// random ones when `random`), smoothness weight `lambda` (OpenCV's defaults: 70, 10, false).
+/// Channels are solved independently, so their order does not matter.
+pub fn calibrate_debevec(
+    images: &[&[u8]],
+    width: usize,
+    height: usize,
+    times: &[f32],
+    samples: i32,
+    lambda: f32,
+    random: bool,
+) -> Result<Vec<[f32; 3]>> {
+    if samples < 1 || !(lambda.is_finite() && lambda >= 0.0) {
+        return Err(Error::Usage(format!(
+            "CalibrateDebevec needs samples >= 1 and a finite lambda >= 0, got {samples} and {lambda}"
+        )));
+    }
+    let stack = exposure_stack(images, width, height, times)?;
+    let times_mat = Mat::from_slice(times).map_err(Error::cv("Mat::from_slice"))?;
+    let mut calibrate =
+        photo::create_calibrate_debevec(samples, lambda, random).map_err(Error::cv("createCalibrateDebevec"))?;
+    let mut response = Mat::default();
+    calibrate.process(&stack, &mut response, &times_mat).map_err(Error::cv("CalibrateDebevec::process"))?;
+    if response.typ() != core::CV_32FC3 || response.total() != 256 || !response.is_continuous() {
+        return Err(Error::Usage(format!(
+            "CalibrateDebevec returned a {}-entry response of type {}, expected 256 CV_32FC3",
+            response.total(),
+            response.typ()
+        )));
+    }
+    let data = response.data_typed::<Vec3f>().map_err(Error::cv("Mat::data_typed"))?;
+    Ok(data.iter().map(|v| v.0).collect())
+}
+
+/// OpenCV `MergeDebevec` (swatch's reference for its own merge): 8-bit RGB exposures, their
+/// exposure times and a 256-entry response (linear value per code and channel, as
+/// [`calibrate_debevec`] returns) to linear radiance in response units per time unit.
+pub fn merge_debevec(
+    images: &[&[u8]],
+    width: usize,
+    height: usize,
+    times: &[f32],
+    response: &[[f32; 3]],
+) -> Result<RgbImage> {
+    if response.len() != 256 {
+        return Err(Error::Usage(format!("a response needs 256 entries, got {}", response.len())));
+    }
+    let stack = exposure_stack(images, width, height, times)?;
+    let times_mat = Mat::from_slice(times).map_err(Error::cv("Mat::from_slice"))?;
+    let table: Vec<Vec3f> = response.iter().map(|v| Vec3f::from(*v)).collect();
+    let response_mat =
+        Mat::new_rows_cols_with_data(256, 1, &table).map_err(Error::cv("Mat::new_rows_cols_with_data"))?;
+    let mut merge = photo::create_merge_debevec().map_err(Error::cv("createMergeDebevec"))?;
+    let mut hdr = Mat::default();
+    merge
+        .process_with_response(&stack, &mut hdr, &times_mat, &response_mat)
+        .map_err(Error::cv("MergeDebevec::process"))?;
+    from_mat(&hdr)
+}
+
+/// OpenCV `AlignMTB::calculateShift` on the grey (Rec.601 luma) versions of two 8-bit RGB
+/// exposures of one scene: the integer shift `(dx, dy)` in pixels that moves `moving` onto
+/// `reference` (`moving` pixel `(x - dx, y - dy)` shows what `reference` shows at `(x, y)`).
+/// Median threshold bitmaps make it insensitive to the exposure difference; the search covers
+/// shifts up to `2^max_bits` pixels, ignoring pixels within `exclude_range` codes of the median.
+pub fn mtb_shift(
+    reference: &[u8],
+    moving: &[u8],
+    width: usize,
+    height: usize,
+    max_bits: i32,
+    exclude_range: i32,
+) -> Result<(i32, i32)> {
+    if !(1..=10).contains(&max_bits) || !(0..=255).contains(&exclude_range) {
+        return Err(Error::Usage(format!(
+            "AlignMTB needs max_bits in 1..=10 and exclude_range in 0..=255, got {max_bits} and {exclude_range}"
+        )));
+    }
+    let grey = |data: &[u8]| -> Result<Mat> {
+        let rgb = rgb8_mat(data, width, height)?;
+        let mut g = Mat::default();
+        imgproc::cvt_color(&rgb, &mut g, imgproc::COLOR_RGB2GRAY, 0).map_err(Error::cv("cvtColor"))?;
+        Ok(g)
+    };
+    let (g0, g1) = (grey(reference)?, grey(moving)?);
+    let mut align =
+        photo::create_align_mtb(max_bits, exclude_range, true).map_err(Error::cv("createAlignMTB"))?;
+    let p = align.calculate_shift(&g0, &g1).map_err(Error::cv("AlignMTB::calculateShift"))?;
+    Ok((p.x, p.y))
 }

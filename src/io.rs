@@ -307,7 +307,7 @@ fn temp_sibling(path: &Path) -> Result<PathBuf> {
 
 /// Runs `write` on a buffered temporary sibling of `path`, flushes and syncs it, then renames it
 /// over `path`; on any failure the temporary file is removed and `path` is left untouched.
-fn write_atomically(
+pub(crate) fn write_atomically(
     path: &Path,
     write: impl FnOnce(&mut BufWriter<File>) -> Result<()>,
 ) -> Result<()> {
