@@ -2,10 +2,11 @@
 //! and an HDR light probe in, a Cook-Torrance BRDF (and later mesostructure) out, following
 //! Lin, Peers and Ghosh, "On-Site Example-Based Material Appearance Acquisition" (EGSR 2019).
 //!
-//! Modules in data-flow order: images and files (`image`, `io`, `cv`), the capture description
-//! (`capture`), the light probe (`probe`), the reflectance model (`brdf`), rendering under the
-//! probe (`render`), mesostructure exemplars (`mesostructure`), the estimator (`estimate`), the
-//! material package (`package`) and the command line (`cli`).
+//! Modules in data-flow order: images and files (`image`, `io`, `cv`), the HDR merge of
+//! bracketed exposures (`hdr`), the capture description (`capture`), the light probe
+//! (`probe`), the reflectance model (`brdf`), rendering under the probe (`render`),
+//! mesostructure exemplars (`mesostructure`), the estimator (`estimate`), the material
+//! package (`package`) and the command line (`cli`).
 
 #![deny(unsafe_code)]
 #![warn(missing_docs, missing_debug_implementations)]
@@ -14,6 +15,7 @@ pub mod error;
 pub mod image;
 pub mod io;
 pub mod cv;
+pub mod hdr;
 pub mod capture;
 pub mod probe;
 pub mod brdf;
