@@ -1,9 +1,10 @@
-//! The command line: `swatch estimate` and `swatch render`. Parses, resolves inputs, calls the
-//! stages and prints one summary line; no algorithm lives here.
+//! The command line: `swatch estimate`, `swatch render` and `swatch merge`. Parses, resolves
+//! inputs, calls the stages and prints one summary line; no algorithm lives here.
 
 use crate::capture::{merged_files, CaptureSpec, ProbeKind, Roi};
 use crate::error::{Error, Result};
 use crate::estimate::{self, EstimatorSettings, Frontal, Method, Speed};
+use crate::hdr::{self, align::AlignSettings, MergeMode, MergeSettings, Response};
 use crate::image::Mask;
 use crate::io;
 use crate::package::{self, MaterialJson, WhiteBalance};
@@ -29,6 +30,8 @@ pub enum Command {
     Estimate(EstimateArgs),
     /// Render a material under a probe on a test shape.
     Render(RenderArgs),
+    /// Merge a folder of bracketed exposures into one linear HDR image.
+    Merge(MergeArgs),
 }
 
 /// `swatch estimate`.
@@ -88,6 +91,33 @@ pub struct RenderArgs {
     pub mask: Option<PathBuf>,
 }
 
+/// `swatch merge`.
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// Folder of bracketed JPEG, PNG or TIFF exposures of one view.
+    pub brackets: PathBuf,
+    /// Output OpenEXR (linear radiance per unit of relative exposure t*ISO/100/N^2).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Merge mode.
+    #[arg(long, value_enum, default_value_t = MergeMode::Robust)]
+    pub mode: MergeMode,
+    /// Camera response curve (.json or .toml, e.g. from calib/); without it, 8-bit brackets
+    /// get one recovered from themselves (OpenCV CalibrateDebevec).
+    #[arg(long)]
+    pub response: Option<PathBuf>,
+    /// Also save the response recovered from these brackets here (.json or .toml).
+    #[arg(long, conflicts_with = "response")]
+    pub save_response: Option<PathBuf>,
+    /// capture.toml whose [exposures] gives the times of files without EXIF (default: the
+    /// capture.toml beside the bracket folder, when there is one).
+    #[arg(long)]
+    pub capture_toml: Option<PathBuf>,
+    /// Do not align the brackets (tripod shots).
+    #[arg(long)]
+    pub no_align: bool,
+}
+
 fn parse_rect(s: &str) -> std::result::Result<[u32; 4], String> {
     let v: Vec<u32> = s
         .split(',')
@@ -101,6 +131,7 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Estimate(a) => run_estimate(a),
         Command::Render(a) => run_render(a),
+        Command::Merge(a) => run_merge(a),
     }
 }
 
@@ -242,5 +273,50 @@ fn run_render(a: RenderArgs) -> Result<()> {
         io::write_mask_png(m, &mask)?;
     }
     println!("rendered {} {}x{} -> {}", a.shape, a.size, a.size, a.out.display());
+    Ok(())
+}
+
+fn run_merge(a: MergeArgs) -> Result<()> {
+    let t0 = std::time::Instant::now();
+    let beside = a.brackets.parent().map(|p| p.join("capture.toml")).filter(|p| p.is_file());
+    let exposures = match a.capture_toml.clone().or(beside) {
+        Some(toml) => CaptureSpec::load(&toml)?.exposures,
+        None => Default::default(),
+    };
+    let mut set = hdr::read_brackets(&a.brackets, &exposures)?;
+    if set.depth() == hdr::brackets::BitDepth::Sixteen && (a.response.is_some() || a.save_response.is_some()) {
+        return Err(Error::Usage(
+            "16-bit brackets are taken as linear and have no response curve: drop --response / --save-response".into(),
+        ));
+    }
+    let offsets = if a.no_align { Vec::new() } else { hdr::align::align(&mut set, &AlignSettings::default())? };
+    let response = match (&a.response, set.depth()) {
+        (Some(p), _) => Some(Response::load(p)?),
+        (None, hdr::brackets::BitDepth::Eight) => {
+            let r = hdr::calibrate_debevec(&set)?;
+            if let Some(p) = &a.save_response {
+                r.save(p)?;
+            }
+            Some(r)
+        }
+        (None, hdr::brackets::BitDepth::Sixteen) => None,
+    };
+    let merged = hdr::merge(&set, response.as_ref(), &MergeSettings::mode(a.mode))?;
+    io::write_exr(&a.out, &merged.image)?;
+    let moved = offsets.iter().filter(|&&o| o != (0, 0)).count();
+    println!(
+        "merged {} brackets {}x{} ({:?}, {} aligned with an offset, {} pixels clipped in every bracket) in {} ms -> {}",
+        set.brackets().len(),
+        set.width(),
+        set.height(),
+        a.mode,
+        moved,
+        merged.clipped_pixels,
+        t0.elapsed().as_millis(),
+        a.out.display()
+    );
+    for w in &merged.warnings {
+        eprintln!("warning: {w}");
+    }
     Ok(())
 }

@@ -513,6 +513,9 @@ fn alignment_recovers_a_hand_held_shift() {
         assert_eq!(o, expected, "bracket {i} ({})", set.brackets()[i].name());
     }
     let aligned = merge(&set, Some(&response), &MergeSettings::default()).expect("merge");
+    // The debevec mode reads through the same offsets.
+    let debevec = merge(&set, Some(&response), &MergeSettings::mode(MergeMode::Debevec)).expect("debevec");
+    assert!(debevec.image.pixels.iter().flatten().all(|v| v.is_finite() && *v > 0.0));
     // Away from the borders the shifted bracket left uncovered.
     let truth = truth_of(textured);
     let valid: Vec<bool> = evaluation_mask(&set)
@@ -683,3 +686,30 @@ fn response_files_round_trip_and_bad_ones_are_refused() {
     expect_error(response.save(&dir.join("response.txt")), "response.txt", ".json or .toml");
 }
 
+
+#[test]
+fn swatch_merge_writes_an_exr_and_names_a_bad_bracket() {
+    let dir = scratch("hdr-cli");
+    let brackets = dir.join("exemplar");
+    std::fs::create_dir_all(&brackets).expect("mkdir");
+    let files = write_brackets(&brackets, &default_shots(), &[], 16);
+    let (out, saved) = (dir.join("exemplar.exr"), dir.join("response.toml"));
+    let run = |args: &[&Path]| std::process::Command::new(env!("CARGO_BIN_EXE_swatch")).args(args).output().expect("run swatch");
+    let o = run(&[Path::new("merge"), &brackets, Path::new("--out"), &out, Path::new("--save-response"), &saved]);
+    let (stdout, stderr) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{stderr}");
+    assert!(stdout.contains("merged 5 brackets 256x192") && stdout.contains("pixels clipped"), "{stdout}");
+    assert!(stderr.contains("saturated in every bracket"), "the clipped spot is reported: {stderr}");
+    let hdr = swatch::io::read_radiance(&out).expect("read merged EXR");
+    assert_eq!((hdr.width, hdr.height), (W, H));
+    assert!(hdr.pixels.iter().flatten().all(|v| v.is_finite() && *v > 0.0));
+    // The saved response is reused for the next capture from this camera.
+    let o = run(&[Path::new("merge"), &brackets, Path::new("--out"), &out, Path::new("--response"), &saved, Path::new("--mode"), Path::new("debevec")]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&files[2]).expect("read");
+    std::fs::write(&files[2], &bytes[..bytes.len() - 100]).expect("truncate");
+    let o = run(&[Path::new("merge"), &brackets, Path::new("--out"), &out]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(stderr.contains("IMG_0003.jpg") && stderr.contains("truncated JPEG"), "{stderr}");
+}

@@ -348,8 +348,9 @@ fn debevec_pixels(px: &impl Pixels, t: &DebevecTables, sat: usize, out: &mut [[f
     clipped
 }
 
-/// `e^x` for f32 within 2e-7 relative (Cody-Waite range reduction, degree-6 polynomial);
-/// 0 below -87.3, +infinity above 88.7. Written branch-free so a row of it vectorises.
+/// `e^x` for f32 within 2e-7 relative (Cody-Waite range reduction, degree-6 polynomial) on
+/// [-87.3, 88.3] (radiance up to 2e38); 0 below, `e^88.3` up to 88.7 and +infinity above.
+/// Written branch-free so a row of it vectorises.
 #[inline(always)]
 fn exp_f32(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
@@ -357,7 +358,7 @@ fn exp_f32(x: f32) -> f32 {
     const LN2_LO: f32 = 1.428_606_8e-6;
     // Round to nearest by the 1.5 * 2^23 trick (no libm call, so it vectorises).
     const MAGIC: f32 = 12_582_912.0;
-    let xc = x.clamp(-87.3, 88.7);
+    let xc = x.clamp(-87.3, 88.3);
     let n = (xc * LOG2E + MAGIC) - MAGIC;
     let r = (xc - n * LN2_HI) - n * LN2_LO;
     let p = 1.0
