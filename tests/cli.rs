@@ -68,21 +68,8 @@ fn paper_method_records_every_open_choice() {
     let dir = scratch("cli_paper");
     let out = dir.join("pkg");
     let s = sample();
-    let o = swatch(&[
-        "estimate",
-        "--photo",
-        s.join("exemplar.exr").to_str().unwrap(),
-        "--mask",
-        s.join("mask.png").to_str().unwrap(),
-        "--probe",
-        s.join("probe.exr").to_str().unwrap(),
-        "--frontal",
-        "120,120,12,12",
-        "--method",
-        "paper",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let files = [s.join("exemplar.exr"), s.join("mask.png"), s.join("probe.exr")];
+    let o = run_estimate_with(&files, &out, &["--frontal", "120,120,12,12", "--method", "paper"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j = material(&out);
     assert_eq!(j["estimator"]["method"], "paper");
@@ -104,7 +91,12 @@ fn write_inputs(dir: &Path, photo: &RgbImage, mask: &Mask, probe: &RgbImage) -> 
 }
 
 fn run_estimate(files: &[PathBuf; 3], out: &Path) -> Output {
-    swatch(&[
+    run_estimate_with(files, out, &[])
+}
+
+/// `swatch estimate --photo --mask --probe --out` plus `extra` arguments.
+fn run_estimate_with(files: &[PathBuf; 3], out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
         "estimate",
         "--photo",
         files[0].to_str().unwrap(),
@@ -114,7 +106,9 @@ fn run_estimate(files: &[PathBuf; 3], out: &Path) -> Output {
         files[2].to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
-    ])
+    ];
+    args.extend_from_slice(extra);
+    swatch(&args)
 }
 
 fn grey(w: usize, h: usize, v: f32) -> RgbImage {
@@ -193,19 +187,8 @@ fn negative_probe_texels_are_clamped_with_a_warning() {
     let q = dir.join("probe.exr");
     swatch::io::write_exr(&q, &probe).unwrap();
     let out = dir.join("pkg");
-    let o = swatch(&[
-        "estimate",
-        "--photo",
-        s.join("exemplar.exr").to_str().unwrap(),
-        "--mask",
-        s.join("mask.png").to_str().unwrap(),
-        "--probe",
-        q.to_str().unwrap(),
-        "--speed",
-        "fast",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let files = [s.join("exemplar.exr"), s.join("mask.png"), q];
+    let o = run_estimate_with(&files, &out, &["--speed", "fast"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let w = material(&out)["diagnostics"]["warnings"].to_string();
     assert!(w.contains("negative values") && w.contains("-3.9"), "{w}");

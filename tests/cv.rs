@@ -8,13 +8,9 @@ use swatch::image::RgbImage;
 
 const PYTHON: &str = "/usr/bin/python3";
 
+/// A fresh, empty scratch folder for one test (see `util::scratch`).
 fn scratch(test: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join("swatch-tests")
-        .join(format!("cv-{test}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create scratch dir");
-    dir
+    crate::util::scratch(&format!("cv-{test}"))
 }
 
 /// Seeded positive random values in [0.05, 1.05) with a bright step edge (x 5x brighter for

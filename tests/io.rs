@@ -8,14 +8,9 @@ use swatch::io::{
     read_mask, read_radiance, srgb_decode, srgb_encode, write_exr, write_mask_png, write_png_srgb,
 };
 
-/// A fresh, empty scratch folder for one test, under Cargo's target tmp dir (never the repo).
+/// A fresh, empty scratch folder for one test (see `util::scratch`).
 fn scratch(test: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join("swatch-tests")
-        .join(format!("io-{test}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create scratch dir");
-    dir
+    crate::util::scratch(&format!("io-{test}"))
 }
 
 /// Runs `oiiotool` with `args`, panicking with its stderr on failure; returns stdout.
