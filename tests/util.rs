@@ -35,11 +35,6 @@ pub fn scratch(name: &str) -> PathBuf {
     dir
 }
 
-/// Applies shot noise (see `swatch::synth::add_shot_noise`).
-pub fn add_shot_noise(img: &mut RgbImage, mask: &swatch::image::Mask, photons: f64, seed: u64) {
-    swatch::synth::add_shot_noise(img, mask, photons, seed)
-}
-
 /// A synthetic 512x256 outdoor-like probe: blue-to-white sky, warm ground, a coloured wall
 /// band and a 1.2e4 sun of a few texels at the given panorama position.
 pub fn synthetic_probe(sun_u: f32, sun_v: f32) -> Probe {
