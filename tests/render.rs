@@ -53,10 +53,9 @@ fn rel_err(got: [f32; 3], want: [f64; 3], floor: f64) -> f64 {
 }
 
 /// Normals on the highlight, on its flank and away from it, for the sun at panorama (u, v).
-fn probe_normals(probe: &Probe, sun: Vec3, m: f32) -> Vec<Vec3> {
+fn probe_normals(sun: Vec3, m: f32) -> Vec<Vec3> {
     let h_sun = (sun + Vec3::Z).normalize();
     let side = h_sun.cross(Vec3::Y).normalize();
-    let _ = probe;
     vec![
         h_sun,
         (h_sun + side * m).normalize(),
@@ -76,12 +75,12 @@ fn specular_and_diffuse_match_brute_force_with_a_1e4_sun() {
     for &m in &[0.005f32, 0.01, 0.05, 0.3] {
         let plan = integ.specular_plan(m);
         let s = if m < 0.02 { 16 } else { 4 };
-        for n in probe_normals(&probe, sun, m) {
+        for n in probe_normals(sun, m) {
             let (cd, a, b) = brute_force(&probe, n, m, s);
             let got = plan.shade(n);
             // Relative to the total specular radiance at this normal (a flank value far below
             // the peak is judged against what it adds to the pixel).
-            let total = (a[1] + b[1] + cd[1] * 0.0).max(1e-3);
+            let total = (a[1] + b[1]).max(1e-3);
             let e_a = rel_err(got.cs_a, a, total);
             let e_b = rel_err(got.cs_b, b, total * 0.05);
             let e_d = rel_err(got.cd, cd, 1e-3);
