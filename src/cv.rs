@@ -1,7 +1,8 @@
 //! The one place swatch calls OpenCV: conversion between [`RgbImage`] and `Mat`, the image
 //! filters built on it (edge-preserving bilateral filter, 2x area downsampling), and the HDR
 //! photo-module calls the merge stage builds on (`CalibrateDebevec`, `MergeDebevec` as the
-//! reference merge, `AlignMTB`).
+//! reference merge, `AlignMTB`), resizing, and the chart stage's ColorChecker detector (`mcc`)
+//! and perspective transform.
 //!
 //! Images cross into OpenCV as continuous `CV_32FC3` mats with the channels kept in swatch's
 //! R, G, B order (no BGR swap): the operations here treat the three channels alike, so the
@@ -13,6 +14,7 @@ use opencv::core::{self, Mat, MatTraitConst as _, MatTraitConstManual as _, MatT
 use opencv::boxed_ref::BoxedRef;
 use opencv::core::{Scalar, Size, Vec3b, Vec3f, Vector};
 use opencv::imgproc;
+use opencv::mcc::{self, MCC_CCheckerDetectorTrait as _, MCC_CCheckerTrait as _};
 use opencv::photo::{self, AlignMTBTrait as _, MergeDebevecTrait as _};
 use opencv::prelude::CalibrateCRFTrait as _;
 
@@ -287,4 +289,90 @@ pub fn mtb_shift(
         photo::create_align_mtb(max_bits, exclude_range, true).map_err(Error::cv("createAlignMTB"))?;
     let p = align.calculate_shift(&g0, &g1).map_err(Error::cv("AlignMTB::calculateShift"))?;
     Ok((p.x, p.y))
+}
+
+/// Resizes to `width x height` with OpenCV `resize`, `INTER_AREA` (area-weighted means when
+/// shrinking); both sizes must be positive.
+pub fn resize_area(img: &RgbImage, width: usize, height: usize) -> Result<RgbImage> {
+    let (rows, cols) = dims(width, height)?;
+    let src = to_mat(img)?;
+    let mut dst = Mat::default();
+    imgproc::resize(&src, &mut dst, Size::new(cols, rows), 0.0, 0.0, imgproc::INTER_AREA).map_err(Error::cv("resize"))?;
+    from_mat(&dst)
+}
+
+/// A ColorChecker Classic found by OpenCV's `mcc` detector.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckerDetection {
+    /// The chart's box corners in image pixels (x right, y down), in the detector's order.
+    pub corners: [[f32; 2]; 4],
+    /// The detector's fitting cost (lower is better).
+    pub cost: f32,
+}
+
+/// OpenCV `mcc::CCheckerDetector::process` for one ColorChecker Classic (MCC24, no neural
+/// net) on an 8-bit image given as R, G, B bytes (`width * height * 3`; swapped to OpenCV's BGR
+/// here, since the detector works on colour). `None` when no chart is found.
+pub fn detect_colorchecker(rgb: &[u8], width: usize, height: usize) -> Result<Option<CheckerDetection>> {
+    let (rows, cols) = dims(width, height)?;
+    if rgb.len() != width * height * 3 {
+        return Err(Error::Usage(format!("8-bit RGB image claims {width}x{height} but holds {} bytes", rgb.len())));
+    }
+    let bgr: Vec<Vec3b> = rgb.chunks_exact(3).map(|p| Vec3b::from([p[2], p[1], p[0]])).collect();
+    let mat = Mat::new_rows_cols_with_data(rows, cols, &bgr).map_err(Error::cv("Mat::new_rows_cols_with_data"))?;
+    let mut detector = mcc::MCC_CCheckerDetector::create().map_err(Error::cv("CCheckerDetector::create"))?;
+    let params = mcc::MCC_DetectorParameters::create().map_err(Error::cv("DetectorParameters::create"))?;
+    let found = detector
+        .process(&mat, mcc::MCC_TYPECHART::MCC24, 1, false, &params)
+        .map_err(Error::cv("CCheckerDetector::process"))?;
+    if !found {
+        return Ok(None);
+    }
+    let mut checker = detector.get_best_color_checker().map_err(Error::cv("CCheckerDetector::getBestColorChecker"))?;
+    let corners = checker.get_box().map_err(Error::cv("CChecker::getBox"))?;
+    if corners.len() != 4 {
+        return Ok(None);
+    }
+    let cost = checker.get_cost().map_err(Error::cv("CChecker::getCost"))?;
+    let c: Vec<[f32; 2]> = corners.iter().map(|p| [p.x, p.y]).collect();
+    Ok(Some(CheckerDetection { corners: [c[0], c[1], c[2], c[3]], cost }))
+}
+
+/// The 3x3 homography (row-major, OpenCV `getPerspectiveTransform`) mapping the four `from`
+/// points onto the four `to` points (no three collinear).
+pub fn perspective_transform(from: [[f32; 2]; 4], to: [[f32; 2]; 4]) -> Result<[[f64; 3]; 3]> {
+    let pts = |q: [[f32; 2]; 4]| q.map(|[x, y]| core::Point2f::new(x, y));
+    let m = imgproc::get_perspective_transform_slice(pts(from), pts(to), core::DECOMP_LU)
+        .map_err(Error::cv("getPerspectiveTransform"))?;
+    let mut h = [[0.0f64; 3]; 3];
+    for (r, row) in h.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = *m.at_2d::<f64>(r as i32, c as i32).map_err(Error::cv("Mat::at_2d"))?;
+        }
+    }
+    if h.iter().flatten().any(|v| !v.is_finite()) {
+        return Err(Error::Usage(format!("the quadrilateral {to:?} is degenerate (three corners in a line?)")));
+    }
+    Ok(h)
+}
+
+/// Least-squares solution `x` of the dense system `A x = b` (`a` row-major, `rows x cols`,
+/// `rows >= cols`) by OpenCV `solve` with `DECOMP_QR`.
+pub fn least_squares(a: &[f64], rows: usize, cols: usize, b: &[f64]) -> Result<Vec<f64>> {
+    if a.len() != rows * cols || b.len() != rows || rows < cols || cols == 0 {
+        return Err(Error::Usage(format!("least squares needs a {rows}x{cols} matrix with rows >= cols and {rows} right-hand sides")));
+    }
+    let (r, c) = dims(cols, rows)?;
+    let am = Mat::new_rows_cols_with_data(r, c, a).map_err(Error::cv("Mat::new_rows_cols_with_data"))?;
+    let bm = Mat::new_rows_cols_with_data(r, 1, b).map_err(Error::cv("Mat::new_rows_cols_with_data"))?;
+    let mut x = Mat::default();
+    let ok = core::solve(&am, &bm, &mut x, core::DECOMP_QR).map_err(Error::cv("solve"))?;
+    if !ok {
+        return Err(Error::Usage("least-squares system is singular".into()));
+    }
+    let v = x.data_typed::<f64>().map_err(Error::cv("Mat::data_typed"))?.to_vec();
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err(Error::Usage("least-squares solution is not finite".into()));
+    }
+    Ok(v)
 }

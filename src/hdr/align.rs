@@ -1,6 +1,6 @@
 //! Alignment of hand-held brackets: finds the integer translation of each bracket onto the
-//! middle one (the reference, as in OpenCV's `AlignMTB::process`) with OpenCV's median
-//! threshold bitmaps (Ward 2003, via [`crate::cv::mtb_shift`]) and records it as the
+//! middle one (the reference, as in OpenCV's `AlignMTB::process`), step by step through its
+//! neighbours, with OpenCV's median threshold bitmaps (Ward 2003, via [`crate::cv::mtb_shift`]) and records it as the
 //! bracket's [`crate::hdr::Bracket::offset`]; the merge then reads each bracket shifted, and
 //! pixels a shifted bracket does not cover simply get no contribution from it (no zero fill).
 //!
@@ -55,15 +55,87 @@ pub fn align(set: &mut BracketSet, settings: &AlignSettings) -> Result<Vec<(i32,
     let short = w.min(h).max(1) as f64;
     let fit = ((short / MIN_TOP_LEVEL_PX).log2().floor() as i32 + 1).max(1);
     let max_bits = settings.max_bits.min(fit);
+    // Each bracket is aligned onto its neighbour towards the pivot (neighbours differ by one
+    // exposure step, so their bitmaps agree best) and the shifts accumulate. A shift is kept
+    // only when it makes the two bitmaps clearly more alike than no shift: MTB on a nearly
+    // black or nearly white bracket returns arbitrary shifts.
+    let greys: Vec<Vec<u8>> = eight.iter().map(|img| grey(img)).collect();
     let mut offsets = vec![(0, 0); n];
-    for (i, img) in eight.iter().enumerate() {
-        if i != pivot {
-            offsets[i] = crate::cv::mtb_shift(&eight[pivot], img, w, h, max_bits, settings.exclude_range)?;
-        }
+    let order: Vec<usize> = (0..pivot).rev().chain(pivot + 1..n).collect();
+    for i in order {
+        let towards = if i < pivot { i + 1 } else { i - 1 };
+        let shift = crate::cv::mtb_shift(&eight[towards], &eight[i], w, h, max_bits, settings.exclude_range)?;
+        let step = if shift != (0, 0) {
+            let at_zero = bitmap_disagreement(&greys[towards], &greys[i], w, h, (0, 0), settings.exclude_range);
+            let at_shift = bitmap_disagreement(&greys[towards], &greys[i], w, h, shift, settings.exclude_range);
+            match (at_zero, at_shift) {
+                (Some(z), Some(s)) if s < ACCEPT_RATIO * z => shift,
+                _ => (0, 0),
+            }
+        } else {
+            (0, 0)
+        };
+        let base = offsets[towards];
+        offsets[i] = (base.0 + step.0, base.1 + step.1);
     }
     drop(eight);
     for (i, &o) in offsets.iter().enumerate() {
         set.set_offset(i, o)?;
     }
     Ok(offsets)
+}
+
+/// A shift is kept when its bitmaps disagree on fewer than this fraction of the pixels that
+/// disagree without it.
+pub const ACCEPT_RATIO: f64 = 0.8;
+
+/// Rec.601 luma of interleaved 8-bit RGB, as OpenCV's `COLOR_RGB2GRAY` rounds it.
+fn grey(rgb: &[u8]) -> Vec<u8> {
+    rgb.chunks_exact(3)
+        .map(|p| ((299 * u32::from(p[0]) + 587 * u32::from(p[1]) + 114 * u32::from(p[2]) + 500) / 1000) as u8)
+        .collect()
+}
+
+/// Fraction of pixels (every 2nd row and column) whose median-threshold bits differ between
+/// `reference` and `moving` read at `shift` (`moving` pixel `(x - dx, y - dy)` against
+/// `reference` `(x, y)`), ignoring pixels within `exclude` codes of either image's median;
+/// `None` when fewer than 1 % of the pixels are usable (a bracket that is nearly flat).
+fn bitmap_disagreement(reference: &[u8], moving: &[u8], w: usize, h: usize, shift: (i32, i32), exclude: i32) -> Option<f64> {
+    let median = |g: &[u8]| -> i32 {
+        let mut hist = [0usize; 256];
+        g.iter().for_each(|&v| hist[usize::from(v)] += 1);
+        let mut acc = 0;
+        for (v, &c) in hist.iter().enumerate() {
+            acc += c;
+            if acc * 2 >= g.len() {
+                return v as i32;
+            }
+        }
+        255
+    };
+    let (m0, m1) = (median(reference), median(moving));
+    let (mut usable, mut differ, mut visited) = (0usize, 0usize, 0usize);
+    for y in (0..h).step_by(2) {
+        let sy = y as i64 - i64::from(shift.1);
+        if sy < 0 || sy >= h as i64 {
+            continue;
+        }
+        for x in (0..w).step_by(2) {
+            let sx = x as i64 - i64::from(shift.0);
+            if sx < 0 || sx >= w as i64 {
+                continue;
+            }
+            visited += 1;
+            let a = i32::from(reference[y * w + x]);
+            let b = i32::from(moving[sy as usize * w + sx as usize]);
+            if (a - m0).abs() <= exclude || (b - m1).abs() <= exclude {
+                continue;
+            }
+            usable += 1;
+            if (a > m0) != (b > m1) {
+                differ += 1;
+            }
+        }
+    }
+    (usable * 100 >= visited.max(1)).then(|| differ as f64 / usable as f64)
 }

@@ -14,7 +14,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::hdr::brackets::{BitDepth, BracketSet};
+use crate::hdr::brackets::{BitDepth, BracketSet, SATURATION_CODE};
 
 /// Number of codes of an 8-bit response.
 pub const CODES: usize = 256;
@@ -132,34 +132,58 @@ fn check_values(linear: &[[f32; 3]]) -> std::result::Result<(), String> {
     Ok(())
 }
 
-/// Settings of Debevec-Malik response recovery (OpenCV `CalibrateDebevec`'s parameters).
+/// Settings of Debevec-Malik response recovery.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CalibrateSettings {
     /// Number of pixel locations sampled (OpenCV default 70).
     pub samples: i32,
     /// Weight of the smoothness term (OpenCV default 10).
     pub lambda: f32,
-    /// Random sample locations instead of a regular grid (OpenCV default false; the grid is
-    /// reproducible).
+    /// OpenCV only: random sample locations instead of its regular grid.
     pub random: bool,
+    /// Which solver runs.
+    pub solver: CalibrateSolver,
+}
+
+/// Who solves the Debevec-Malik system.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CalibrateSolver {
+    /// OpenCV `CalibrateDebevec` on its own sample grid: its weights are 1, not 0, at codes 0
+    /// and 255 (opencv/opencv issue 24966), so clipped samples pull on the curve, and on a
+    /// capture that is mostly one backdrop its grid samples few distinct codes.
+    OpenCv,
+    /// swatch: the same least-squares system (data rows weighted by Debevec's hat, second
+    /// differences weighted by `lambda`, code 128 pinned to 1), but with weight 0 for samples at
+    /// or above the saturation code or at or below code 2, and sample pixels chosen from smooth
+    /// areas spread evenly over each channel's codes in the middle bracket; solved by OpenCV
+    /// `solve` (QR).
+    Weighted,
 }
 
 impl Default for CalibrateSettings {
+    /// swatch's weighted solver, 200 samples, lambda 10.
     fn default() -> Self {
-        Self { samples: 70, lambda: 10.0, random: false }
+        Self { samples: 200, lambda: 10.0, random: false, solver: CalibrateSolver::Weighted }
     }
 }
 
-/// Recovers the camera response of an 8-bit bracket set with OpenCV's defaults (see
+impl CalibrateSettings {
+    /// OpenCV's own defaults (70 grid samples, lambda 10), for comparison.
+    pub fn opencv() -> Self {
+        Self { samples: 70, lambda: 10.0, random: false, solver: CalibrateSolver::OpenCv }
+    }
+}
+
+/// Recovers the camera response of an 8-bit bracket set with the default settings (see
 /// [`calibrate_debevec_with`]).
 pub fn calibrate_debevec(set: &BracketSet) -> Result<Response> {
     calibrate_debevec_with(set, &CalibrateSettings::default())
 }
 
-/// Recovers the camera response of an 8-bit bracket set (Debevec and Malik 1997, via OpenCV
-/// `CalibrateDebevec`): linear value per code and channel, scaled so that code 128 maps to 1,
-/// in the units of the set's relative exposures. Alignment offsets are not applied (calibrate
-/// from a tripod set).
+/// Recovers the camera response of an 8-bit bracket set (Debevec and Malik 1997): linear value
+/// per code and channel, scaled so that code 128 maps to 1, in the units of the set's relative
+/// exposures. The weighted solver applies the brackets' alignment offsets; OpenCV's does not
+/// (calibrate from a tripod set).
 pub fn calibrate_debevec_with(set: &BracketSet, settings: &CalibrateSettings) -> Result<Response> {
     if set.depth() == BitDepth::Sixteen {
         return Err(Error::invalid(
@@ -167,25 +191,149 @@ pub fn calibrate_debevec_with(set: &BracketSet, settings: &CalibrateSettings) ->
             "16-bit brackets are taken as linear and need no response curve (only 8-bit brackets have one)",
         ));
     }
-    let images: Vec<&[u8]> = set.brackets().iter().filter_map(|b| b.codes_u8()).collect();
     let times: Vec<f32> = set.relative_exposures().iter().map(|&t| t as f32).collect();
-    let linear = crate::cv::calibrate_debevec(
-        &images,
-        set.width(),
-        set.height(),
-        &times,
-        settings.samples,
-        settings.lambda,
-        settings.random,
-    )?;
     let names: Vec<String> = set.brackets().iter().map(|b| b.name()).collect();
-    let source = format!(
-        "OpenCV CalibrateDebevec (samples {}, lambda {}, random {}) from {}",
-        settings.samples,
-        settings.lambda,
-        settings.random,
-        names.join(", ")
-    );
+    let (linear, source) = match settings.solver {
+        CalibrateSolver::OpenCv => {
+            let images: Vec<&[u8]> = set.brackets().iter().filter_map(|b| b.codes_u8()).collect();
+            let linear = crate::cv::calibrate_debevec(
+                &images,
+                set.width(),
+                set.height(),
+                &times,
+                settings.samples,
+                settings.lambda,
+                settings.random,
+            )?;
+            let how = format!("OpenCV CalibrateDebevec (samples {}, lambda {}, random {})", settings.samples, settings.lambda, settings.random);
+            (linear, how)
+        }
+        CalibrateSolver::Weighted => {
+            let samples = stratified_samples(set, settings.samples.max(3) as usize);
+            let linear = solve_weighted(&samples, &times, settings.lambda)?;
+            let n = samples[0].len() / 3;
+            (linear, format!("swatch weighted Debevec-Malik ({n} stratified samples, lambda {}, clipped codes weight 0)", settings.lambda))
+        }
+    };
+    let source = format!("{source} from {}", names.join(", "));
     check_values(&linear).map_err(|p| Error::invalid(&set.brackets()[0].path, format!("recovered response unusable: {p}")))?;
     Ok(Response { linear, source })
+}
+
+/// Debevec's hat weight of code `z` for data rows: `min(z, 255 - z)`, 0 at or below code 2 and
+/// at or above [`SATURATION_CODE`].
+fn data_weight(z: u8) -> f64 {
+    if z <= 2 || z >= SATURATION_CODE {
+        0.0
+    } else {
+        f64::from(z.min(255 - z))
+    }
+}
+
+/// Solves the Debevec-Malik system per channel: `samples[j]` holds bracket `j`'s RGB codes at
+/// the sample pixels, `times` the relative exposures; returns `exp(g(z))` with `g(128) = 0`.
+fn solve_weighted(samples: &[Vec<u8>], times: &[f32], lambda: f32) -> Result<Vec<[f32; 3]>> {
+    let n = samples[0].len() / 3;
+    let cols = CODES + n;
+    let mut out = vec![[0.0f32; 3]; CODES];
+    for c in 0..3 {
+        let mut a: Vec<f64> = Vec::new();
+        let mut b: Vec<f64> = Vec::new();
+        let mut row = |entries: &[(usize, f64)], rhs: f64| {
+            let start = a.len();
+            a.resize(start + cols, 0.0);
+            for &(k, v) in entries {
+                a[start + k] += v;
+            }
+            b.push(rhs);
+        };
+        for i in 0..n {
+            for (j, img) in samples.iter().enumerate() {
+                let z = img[i * 3 + c];
+                let w = data_weight(z);
+                if w > 0.0 {
+                    row(&[(usize::from(z), w), (CODES + i, -w)], w * f64::from(times[j]).ln());
+                }
+            }
+        }
+        row(&[(128, 1.0)], 0.0);
+        for z in 1..CODES - 1 {
+            let w = f64::from(lambda) * f64::from((z as u8).min(255 - z as u8)).max(1.0);
+            row(&[(z - 1, w), (z, -2.0 * w), (z + 1, w)], 0.0);
+        }
+        // A sample never well exposed has a free log radiance: tie it weakly to the mean.
+        for i in 0..n {
+            row(&[(CODES + i, 1e-6)], 0.0);
+        }
+        let rows = b.len();
+        let x = crate::cv::least_squares(&a, rows, cols, &b)?;
+        for z in 0..CODES {
+            out[z][c] = x[z].exp() as f32;
+        }
+    }
+    Ok(out)
+}
+
+/// Up to `count` pixel locations (fewer when the set is small), each bracket's codes there as
+/// one row of RGB bytes: for each channel a third of the locations, spread evenly over 32 bins
+/// of that channel's code in the middle bracket, taken from pixels whose 4-neighbours differ
+/// by at most 3 codes in every channel and bracket-aligned in every bracket. Deterministic.
+fn stratified_samples(set: &BracketSet, count: usize) -> Vec<Vec<u8>> {
+    let (w, h) = (set.width(), set.height());
+    let brackets: Vec<(&[u8], (i32, i32))> =
+        set.brackets().iter().filter_map(|b| b.codes_u8().map(|c| (c, b.offset))).collect();
+    let mid = brackets[brackets.len() / 2].0;
+    let at = |img: &[u8], off: (i32, i32), x: usize, y: usize| -> Option<[u8; 3]> {
+        let (sx, sy) = (x as i64 - i64::from(off.0), y as i64 - i64::from(off.1));
+        if sx < 0 || sy < 0 || sx >= w as i64 || sy >= h as i64 {
+            return None;
+        }
+        let i = (sy as usize * w + sx as usize) * 3;
+        Some([img[i], img[i + 1], img[i + 2]])
+    };
+    let smooth = |x: usize, y: usize| -> bool {
+        if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+            return false;
+        }
+        let c = mid[(y * w + x) * 3..(y * w + x) * 3 + 3].to_vec();
+        [(x - 1, y), (x + 1, y), (x, y - 1), (x, y + 1)]
+            .iter()
+            .all(|&(nx, ny)| (0..3).all(|k| (i32::from(mid[(ny * w + nx) * 3 + k]) - i32::from(c[k])).abs() <= 3))
+    };
+    const BINS: usize = 32;
+    // Candidate pixels per channel and bin, visited on a coarse-to-fine stride for spread.
+    let stride = ((w * h) / 200_000).max(1);
+    let mut bins: Vec<Vec<Vec<usize>>> = vec![vec![Vec::new(); BINS]; 3];
+    let mut i = 0;
+    while i < w * h {
+        let (x, y) = (i % w, i / w);
+        if smooth(x, y) && brackets.iter().all(|&(img, off)| at(img, off, x, y).is_some()) {
+            for (c, per_bin) in bins.iter_mut().enumerate() {
+                per_bin[usize::from(mid[i * 3 + c]) * BINS / 256].push(i);
+            }
+        }
+        i += stride;
+    }
+    let per_channel = count / 3;
+    let mut chosen: Vec<usize> = Vec::with_capacity(count);
+    for per_bin in &bins {
+        let filled: Vec<&Vec<usize>> = per_bin.iter().filter(|b| !b.is_empty()).collect();
+        if filled.is_empty() {
+            continue;
+        }
+        let per = per_channel.div_ceil(filled.len());
+        for b in filled {
+            let step = (b.len() / per).max(1);
+            chosen.extend(b.iter().step_by(step).take(per));
+        }
+    }
+    chosen.sort_unstable();
+    chosen.dedup();
+    if chosen.is_empty() {
+        chosen.push((h / 2) * w + w / 2);
+    }
+    brackets
+        .iter()
+        .map(|&(img, off)| chosen.iter().flat_map(|&i| at(img, off, i % w, i / w).unwrap_or([0; 3])).collect())
+        .collect()
 }
