@@ -3,10 +3,12 @@
 //! Lin, Peers and Ghosh, "On-Site Example-Based Material Appearance Acquisition" (EGSR 2019).
 //!
 //! Modules in data-flow order: images and files (`image`, `io`, `cv`), the HDR merge of
-//! bracketed exposures (`hdr`), the capture description (`capture`), the light probe
+//! bracketed exposures (`hdr`), the colour chart and white balance (`chart`), the capture
+//! description (`capture`), the light probe
 //! (`probe`), the reflectance model (`brdf`), rendering under the probe (`render`),
 //! mesostructure exemplars (`mesostructure`), the estimator (`estimate`), the material
-//! package (`package`) and the command line (`cli`).
+//! package (`package`), the whole capture-to-package pipeline (`process`) and the command
+//! line (`cli`).
 
 #![deny(unsafe_code)]
 #![warn(missing_docs, missing_debug_implementations)]
@@ -16,6 +18,7 @@ pub mod image;
 pub mod io;
 pub mod cv;
 pub mod hdr;
+pub mod chart;
 pub mod capture;
 pub mod probe;
 pub mod brdf;
@@ -24,6 +27,7 @@ pub mod mesostructure;
 pub mod synth;
 pub mod estimate;
 pub mod package;
+pub mod process;
 pub mod cli;
 
 pub use error::{Error, Result};

@@ -1,5 +1,9 @@
-//! Synthetic exemplars with known parameters, for tests, the benchmark and demos: a shape
-//! rendered with the model under a probe, plus seeded Poisson shot noise.
+//! Synthetic data with known parameters, for tests, the benchmarks and the demo: seeded noise
+//! (here), a camera that shoots linear radiance into JPEG brackets with EXIF ([`camera`]) and
+//! whole capture folders with an object, a colour chart and a probe ([`capture`]).
+
+pub mod camera;
+pub mod capture;
 
 use crate::image::{luminance, Mask, RgbImage};
 
