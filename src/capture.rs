@@ -197,7 +197,13 @@ pub fn merged_files(dir: &Path, spec: &CaptureSpec) -> Result<CaptureFiles> {
                 Error::invalid(dir, format!("no {stem}.exr or {stem}.hdr in the capture folder (bracketed {stem}/ folders need `swatch process`)"))
             })
     };
-    let roi = match &spec.exemplar.polygon {
+    Ok(CaptureFiles { exemplar: find("exemplar")?, probe: find("probe")?, roi: roi(dir, spec)? })
+}
+
+/// The region of interest named by `[exemplar]`: the polygon, or the mask file (which must
+/// exist).
+pub fn roi(dir: &Path, spec: &CaptureSpec) -> Result<Roi> {
+    Ok(match &spec.exemplar.polygon {
         Some(points) => {
             if points.len() < 3 || points.iter().flatten().any(|v| !v.is_finite()) {
                 return Err(Error::invalid(
@@ -214,6 +220,5 @@ pub fn merged_files(dir: &Path, spec: &CaptureSpec) -> Result<CaptureFiles> {
             }
             Roi::Mask(mask)
         }
-    };
-    Ok(CaptureFiles { exemplar: find("exemplar")?, probe: find("probe")?, roi })
+    })
 }

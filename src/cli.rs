@@ -1,4 +1,4 @@
-//! The command line: `swatch estimate`, `swatch render` and `swatch merge`. Parses, resolves
+//! The command line: `swatch process`, `swatch estimate`, `swatch render` and `swatch merge`. Parses, resolves
 //! inputs, calls the stages and prints one summary line; no algorithm lives here.
 
 use crate::capture::{merged_files, CaptureSpec, ProbeKind, Roi};
@@ -9,6 +9,7 @@ use crate::image::Mask;
 use crate::io;
 use crate::package::{self, MaterialJson, WhiteBalance};
 use crate::probe::{load_probe, ProbeLayout};
+use crate::process::{self, ProcessSettings};
 use crate::render::shapes::{render_shape, Shape};
 use crate::render::Integrator;
 use clap::{Args, Parser, Subcommand};
@@ -26,6 +27,9 @@ pub struct Cli {
 /// Subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Turn a capture folder (brackets or merged HDR files, capture.toml) into a material
+    /// package in OUTBOX/<capture-name>/, or OUTBOX/<capture-name>/error.json.
+    Process(ProcessArgs),
     /// Estimate a BRDF from a merged HDR photo, its mask and a probe.
     Estimate(EstimateArgs),
     /// Render a material under a probe on a test shape.
@@ -57,6 +61,32 @@ pub struct EstimateArgs {
     /// Output folder (default: ./out/<capture name>).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Estimator.
+    #[arg(long, value_enum, default_value_t = Method::Robust)]
+    pub method: Method,
+    /// Speed setting.
+    #[arg(long, value_enum, default_value_t = Speed::Default)]
+    pub speed: Speed,
+}
+
+/// `swatch process`.
+#[derive(Debug, Args)]
+pub struct ProcessArgs {
+    /// The capture folder (specs/capture-format.md).
+    pub capture: PathBuf,
+    /// Output folder; the package goes to OUTBOX/<capture-name>/.
+    #[arg(long, default_value = "outbox")]
+    pub out: PathBuf,
+    /// Camera response curve (.json or .toml, e.g. from calib/) reused across captures;
+    /// without it one is recovered from the exemplar brackets.
+    #[arg(long)]
+    pub response: Option<PathBuf>,
+    /// Merge mode.
+    #[arg(long, value_enum, default_value_t = MergeMode::Robust)]
+    pub merge_mode: MergeMode,
+    /// Do not align the brackets (tripod shots).
+    #[arg(long)]
+    pub no_align: bool,
     /// Estimator.
     #[arg(long, value_enum, default_value_t = Method::Robust)]
     pub method: Method,
@@ -129,6 +159,7 @@ fn parse_rect(s: &str) -> std::result::Result<[u32; 4], String> {
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Process(a) => run_process(a),
         Command::Estimate(a) => run_estimate(a),
         Command::Render(a) => run_render(a),
         Command::Merge(a) => run_merge(a),
@@ -253,6 +284,44 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
 /// Sphere preview size: the mask's bounding-box height, within [64, 512].
 fn preview_size(mask: &Mask) -> usize {
     mask.bounding_box().map(|(_, _, _, h)| h).unwrap_or(256).clamp(64, 512)
+}
+
+fn run_process(a: ProcessArgs) -> Result<()> {
+    let settings = ProcessSettings {
+        estimator: EstimatorSettings::preset(a.method, a.speed),
+        merge: MergeSettings::mode(a.merge_mode),
+        align: !a.no_align,
+        response: a.response,
+        ..ProcessSettings::default()
+    };
+    let dest = a.out.join(process::capture_name(&a.capture));
+    match process::process_capture(&a.capture, &dest, &settings) {
+        Ok(r) => {
+            let b = &r.brdf;
+            println!(
+                "{}: diffuse_albedo [{:.4}, {:.4}, {:.4}] specular_albedo {:.4} roughness {:.4} (white balance {} [{:.3}, {:.3}, {:.3}], {} ms, {} warning{}) -> {}",
+                r.name,
+                b.diffuse_albedo[0],
+                b.diffuse_albedo[1],
+                b.diffuse_albedo[2],
+                b.specular_albedo,
+                b.roughness,
+                r.white_balance.source,
+                r.white_balance.gains[0],
+                r.white_balance.gains[1],
+                r.white_balance.gains[2],
+                r.timings_ms.get("total").copied().unwrap_or(0.0).round(),
+                r.warnings.len(),
+                if r.warnings.len() == 1 { "" } else { "s" },
+                r.package.display()
+            );
+            for w in &r.warnings {
+                eprintln!("warning: {w}");
+            }
+            Ok(())
+        }
+        Err(f) => Err(Error::Usage(format!("{} failed at {} (details in {}): {}", process::capture_name(&a.capture), f.stage, dest.join("error.json").display(), f.error))),
+    }
 }
 
 fn run_render(a: RenderArgs) -> Result<()> {

@@ -161,7 +161,12 @@ pub enum ProbeLayout {
 /// Reads a probe file (.exr or .hdr) in the given layout, validates it and returns it with
 /// warnings describing what was repaired.
 pub fn load_probe(path: &Path, layout: ProbeLayout) -> Result<(Probe, Vec<String>)> {
-    let img = crate::io::read_radiance(path)?;
+    probe_from_image(crate::io::read_radiance(path)?, layout, path)
+}
+
+/// A probe from an image already in memory (a merge of probe brackets) in the given layout,
+/// validated; `path` names its source in messages. Returns warnings describing repairs.
+pub fn probe_from_image(img: RgbImage, layout: ProbeLayout, path: &Path) -> Result<(Probe, Vec<String>)> {
     let (img, yaw) = match layout {
         ProbeLayout::Equirect { yaw_deg } => (img, yaw_deg),
         ProbeLayout::MirrorBall { circle, reflectance } => {

@@ -8,5 +8,6 @@ mod estimate;
 mod hdr;
 mod io;
 mod probe;
+mod process;
 mod render;
 mod mesostructure;

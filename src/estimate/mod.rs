@@ -167,7 +167,6 @@ pub fn estimate(
     settings: &EstimatorSettings,
     photo_path: &Path,
 ) -> Result<Estimate> {
-    let mut timings = BTreeMap::new();
     let t0 = Instant::now();
     if let Some(f) = frontal {
         if f.w == 0 || f.h == 0 || f.x + f.w > photo.width || f.y + f.h > photo.height {
@@ -178,8 +177,23 @@ pub fn estimate(
         }
     }
     let prepared = prepare::prepare(photo, mask, &settings.prefilter, photo_path)?;
-    timings.insert("prefilter".into(), ms_since(t0));
+    let prefilter_ms = ms_since(t0);
+    let mut est = estimate_prepared(&prepared, frontal, integrator, settings)?;
+    est.timings_ms.insert("prefilter".into(), prefilter_ms);
+    est.timings_ms.insert("total".into(), ms_since(t0));
+    Ok(est)
+}
 
+/// Estimates the material from a photo already prepared by [`prepare::prepare`] (`frontal` in
+/// the input photo's pixels, already checked against it).
+pub fn estimate_prepared(
+    prepared: &PreparedPhoto,
+    frontal: Option<Frontal>,
+    integrator: &Integrator,
+    settings: &EstimatorSettings,
+) -> Result<Estimate> {
+    let mut timings = BTreeMap::new();
+    let t0 = Instant::now();
     let t = Instant::now();
     let sphere = AnalysisSphere::new(settings.sphere_diameter.max(8));
     let base_cd = diffuse_basis(integrator, &sphere.normals);

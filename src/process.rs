@@ -1,0 +1,418 @@
+//! `swatch process`: one capture folder (specs/capture-format.md) in, one material package out,
+//! or `error.json` saying what failed in words a photographer can act on. The stages, each
+//! timed into `timings_ms`:
+//!
+//! 1. `read`: capture.toml (strict), the region of interest;
+//! 2. `merge`: exemplar and probe brackets merged with one camera response (from `calib/` when
+//!    given, else recovered from the exemplar brackets), so both come out in the same units;
+//!    already merged `exemplar.exr|.hdr` / `probe.exr|.hdr` are read instead;
+//! 3. `chart`: ColorChecker found and read, gains applied to exemplar and probe (`chart`);
+//! 4. `denoise`: the exemplar cropped to the region of interest, bilateral filter and halving;
+//! 5. `probe`: equirect as is, mirror ball unwrapped;
+//! 6. `estimate`, `mesostructure` (only with `[mesostructure]`), `write`.
+//!
+//! The package is written to a staging folder and renamed into place; so is `error.json`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde_json::{json, Value};
+
+use crate::capture::{CaptureSpec, ProbeKind, Roi};
+use crate::chart::{self, ChartOutcome, ChartSettings};
+use crate::error::{Error, Result};
+use crate::estimate::{self, prepare, EstimatorSettings, Frontal};
+use crate::hdr::{self, align::AlignSettings, brackets::BitDepth, MergeSettings, Response};
+use crate::image::{Mask, RgbImage};
+use crate::io;
+use crate::package::{self, MaterialJson, WhiteBalance};
+use crate::probe::{probe_from_image, ProbeLayout};
+use crate::render::shapes::{render_shape, Shape};
+use crate::render::Integrator;
+
+/// Schema identifier of error.json.
+pub const ERROR_SCHEMA: &str = "swatch.error/1";
+
+/// Pixels of context kept around the region of interest when the exemplar is cropped.
+const CROP_MARGIN: usize = 8;
+
+/// Everything `process` can be told besides the capture itself.
+#[derive(Clone, Debug)]
+pub struct ProcessSettings {
+    /// The estimator's settings.
+    pub estimator: EstimatorSettings,
+    /// The merge's settings.
+    pub merge: MergeSettings,
+    /// Align hand-held brackets (OpenCV AlignMTB).
+    pub align: bool,
+    /// A camera response file (`calib/`), reused across captures; `None` recovers one from
+    /// the exemplar brackets.
+    pub response: Option<PathBuf>,
+    /// The chart stage's settings.
+    pub chart: ChartSettings,
+}
+
+impl Default for ProcessSettings {
+    fn default() -> Self {
+        Self {
+            estimator: EstimatorSettings::preset(estimate::Method::Robust, estimate::Speed::Default),
+            merge: MergeSettings::default(),
+            align: true,
+            response: None,
+            chart: ChartSettings::default(),
+        }
+    }
+}
+
+/// What a processed capture produced.
+#[derive(Clone, Debug)]
+pub struct ProcessReport {
+    /// Capture name (the folder's name).
+    pub name: String,
+    /// The package folder.
+    pub package: PathBuf,
+    /// The estimate.
+    pub brdf: crate::brdf::Brdf,
+    /// White balance applied.
+    pub white_balance: WhiteBalance,
+    /// Every warning written to material.json.
+    pub warnings: Vec<String>,
+    /// Milliseconds per stage.
+    pub timings_ms: BTreeMap<String, f64>,
+}
+
+/// A capture that could not be processed: the stage and the error (which names the file).
+#[derive(Debug, thiserror::Error)]
+#[error("{stage}: {error}")]
+pub struct ProcessFailure {
+    /// Stage that failed (`read`, `merge`, `chart`, `denoise`, `probe`, `estimate`, `write`).
+    pub stage: &'static str,
+    /// What went wrong.
+    #[source]
+    pub error: Error,
+}
+
+/// Attaches a stage name to an error.
+trait Stage<T> {
+    fn stage(self, stage: &'static str) -> std::result::Result<T, ProcessFailure>;
+}
+
+impl<T> Stage<T> for Result<T> {
+    fn stage(self, stage: &'static str) -> std::result::Result<T, ProcessFailure> {
+        self.map_err(|error| ProcessFailure { stage, error })
+    }
+}
+
+/// The name of a capture folder (its last path component).
+pub fn capture_name(dir: &Path) -> String {
+    dir.canonicalize()
+        .ok()
+        .as_deref()
+        .unwrap_or(dir)
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "capture".into())
+}
+
+/// Processes the capture in `capture_dir` into the package folder `dest` (normally
+/// `OUTBOX/<capture-name>`). On failure `dest` holds only `error.json` and the failure is
+/// returned; the capture folder is never written to.
+pub fn process_capture(capture_dir: &Path, dest: &Path, settings: &ProcessSettings) -> std::result::Result<ProcessReport, ProcessFailure> {
+    let name = capture_name(capture_dir);
+    match run(capture_dir, dest, &name, settings) {
+        Ok(report) => Ok(report),
+        Err(failure) => {
+            // The error.json write failing too is reported with the original failure.
+            if let Err(e) = write_error(dest, &name, &failure) {
+                return Err(ProcessFailure {
+                    stage: failure.stage,
+                    error: Error::Usage(format!("{} (and error.json could not be written: {e})", failure.error)),
+                });
+            }
+            Err(failure)
+        }
+    }
+}
+
+/// Writes `dest/error.json` (whole, through a staging folder).
+pub fn write_error(dest: &Path, name: &str, failure: &ProcessFailure) -> Result<()> {
+    let file = match &failure.error {
+        Error::Io { path, .. } | Error::InvalidInput { path, .. } => Some(path.display().to_string()),
+        _ => None,
+    };
+    let body = json!({
+        "schema": ERROR_SCHEMA,
+        "capture": name,
+        "stage": failure.stage,
+        "message": failure.error.to_string(),
+        "file": file,
+        "software": {"name": "swatch", "version": env!("CARGO_PKG_VERSION")},
+    });
+    package::write_package(dest, |dir| package::write_json(dir, "error.json", &body))
+}
+
+fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// One merged view (exemplar or probe) and how it was made.
+struct View {
+    image: RgbImage,
+    /// Pixels clipped in every bracket (none for a merged file).
+    clipped: Option<Mask>,
+    /// Where it came from, for material.json.
+    source: Value,
+    warnings: Vec<String>,
+}
+
+/// Which input a view comes from.
+enum ViewInput {
+    Brackets(PathBuf),
+    Merged(PathBuf),
+}
+
+fn find_view(dir: &Path, stem: &str, warnings: &mut Vec<String>) -> Result<ViewInput> {
+    let brackets = dir.join(stem);
+    let merged = ["exr", "hdr"].iter().map(|e| dir.join(format!("{stem}.{e}"))).find(|p| p.is_file());
+    match (brackets.is_dir(), merged) {
+        (true, Some(m)) => {
+            warnings.push(format!("both {stem}/ and {} are present: the brackets were merged and the file ignored", m.display()));
+            Ok(ViewInput::Brackets(brackets))
+        }
+        (true, None) => Ok(ViewInput::Brackets(brackets)),
+        (false, Some(m)) => Ok(ViewInput::Merged(m)),
+        (false, None) => Err(Error::invalid(
+            dir,
+            format!("the capture has no {stem}: expected a {stem}/ folder of bracketed exposures or a merged {stem}.exr / {stem}.hdr"),
+        )),
+    }
+}
+
+/// Reads, aligns and merges one bracket folder. `response` is the camera response to use for
+/// 8-bit brackets; when `None` one is recovered from these brackets and returned.
+fn merge_view(
+    dir: &Path,
+    spec: &CaptureSpec,
+    response: Option<&Response>,
+    settings: &ProcessSettings,
+) -> Result<(View, Option<Response>)> {
+    let mut set = hdr::read_brackets(dir, &spec.exposures)?;
+    let offsets = if settings.align { hdr::align::align(&mut set, &AlignSettings::default())? } else { Vec::new() };
+    let recovered = match (set.depth(), response) {
+        (BitDepth::Eight, None) => Some(hdr::calibrate_debevec(&set)?),
+        _ => None,
+    };
+    let used = match set.depth() {
+        BitDepth::Eight => recovered.as_ref().or(response),
+        BitDepth::Sixteen => None,
+    };
+    let merged = hdr::merge(&set, used, &settings.merge)?;
+    let mut warnings: Vec<String> = set.warnings().to_vec();
+    warnings.extend(merged.warnings.iter().cloned());
+    let source = json!({
+        "brackets": dir.display().to_string(),
+        "count": set.brackets().len(),
+        "relative_exposures_s": set.relative_exposures(),
+        "aligned_offsets_px": offsets,
+        "merge_mode": settings.merge.mode,
+        "response": used.map(|r| r.source().to_string()),
+        "clipped_pixels": merged.clipped_pixels,
+    });
+    Ok((View { image: merged.image, clipped: Some(merged.clipped), source, warnings }, recovered))
+}
+
+fn read_merged(path: &Path) -> Result<View> {
+    Ok(View { image: io::read_radiance(path)?, clipped: None, source: json!({"file": path.display().to_string()}), warnings: Vec::new() })
+}
+
+/// The region of interest at the exemplar's size.
+fn region_of_interest(dir: &Path, spec: &CaptureSpec, width: usize, height: usize) -> Result<Mask> {
+    let roi = crate::capture::roi(dir, spec)?;
+    let mask = match roi {
+        Roi::Mask(path) => {
+            let mask = io::read_mask(&path)?;
+            if (mask.width, mask.height) != (width, height) {
+                return Err(Error::invalid(
+                    &path,
+                    format!("the mask is {}x{} but the exemplar photo is {width}x{height}: they must be the same size", mask.width, mask.height),
+                ));
+            }
+            mask
+        }
+        Roi::Polygon(points) => Mask::from_polygon(width, height, &points),
+    };
+    if mask.count() == 0 {
+        return Err(Error::invalid(dir.join("capture.toml"), "the region of interest selects no pixel of the exemplar photo"));
+    }
+    Ok(mask)
+}
+
+/// The crop `(x, y, w, h)` around the mask's bounding box with a margin, on even coordinates
+/// so the estimator's halving lines up with the full photo's pixel pairs.
+fn roi_crop(mask: &Mask) -> (usize, usize, usize, usize) {
+    let (bx, by, bw, bh) = mask.bounding_box().unwrap_or((0, 0, mask.width, mask.height));
+    let x0 = bx.saturating_sub(CROP_MARGIN) & !1;
+    let y0 = by.saturating_sub(CROP_MARGIN) & !1;
+    let x1 = (bx + bw + CROP_MARGIN).min(mask.width);
+    let y1 = (by + bh + CROP_MARGIN).min(mask.height);
+    (x0, y0, x1 - x0, y1 - y0)
+}
+
+fn crop_mask(mask: &Mask, (x, y, w, h): (usize, usize, usize, usize)) -> Mask {
+    let mut out = Mask::filled(w, h, false);
+    for r in 0..h {
+        out.inside[r * w..(r + 1) * w].copy_from_slice(&mask.inside[(y + r) * mask.width + x..(y + r) * mask.width + x + w]);
+    }
+    out
+}
+
+fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) -> std::result::Result<ProcessReport, ProcessFailure> {
+    let t_all = Instant::now();
+    let mut timings = BTreeMap::new();
+    let mut warnings = Vec::new();
+
+    // 1. The capture description.
+    let t = Instant::now();
+    if !capture_dir.is_dir() {
+        return Err(Error::invalid(capture_dir, "the capture folder does not exist")).stage("read");
+    }
+    let spec = CaptureSpec::load(&capture_dir.join("capture.toml")).stage("read")?;
+    let exemplar_input = find_view(capture_dir, "exemplar", &mut warnings).stage("read")?;
+    let probe_input = find_view(capture_dir, "probe", &mut warnings).stage("read")?;
+    let calib_response = match &settings.response {
+        Some(p) => Some(Response::load(p).stage("read")?),
+        None => None,
+    };
+    timings.insert("read".to_string(), ms_since(t));
+
+    // 2. Merge: one response for both views.
+    let t = Instant::now();
+    let (exemplar, recovered) = match &exemplar_input {
+        ViewInput::Brackets(d) => merge_view(d, &spec, calib_response.as_ref(), settings).stage("merge")?,
+        ViewInput::Merged(p) => (read_merged(p).stage("read")?, None),
+    };
+    let response = calib_response.as_ref().or(recovered.as_ref());
+    let probe_view = match &probe_input {
+        ViewInput::Brackets(d) => {
+            if response.is_none() && matches!(exemplar_input, ViewInput::Merged(_)) {
+                warnings.push(
+                    "the exemplar was merged elsewhere but the probe is bracketed: the probe's response was recovered from its own brackets, so the two may not share units (albedos then scale); give a calib/ response".into(),
+                );
+            }
+            merge_view(d, &spec, response, settings).stage("merge")?.0
+        }
+        ViewInput::Merged(p) => read_merged(p).stage("read")?,
+    };
+    warnings.extend(exemplar.warnings.iter().map(|w| format!("exemplar: {w}")));
+    warnings.extend(probe_view.warnings.iter().map(|w| format!("probe: {w}")));
+    timings.insert("merge".to_string(), ms_since(t));
+    let exemplar_path = match &exemplar_input {
+        ViewInput::Brackets(d) | ViewInput::Merged(d) => d.clone(),
+    };
+    let probe_path = match &probe_input {
+        ViewInput::Brackets(d) | ViewInput::Merged(d) => d.clone(),
+    };
+
+    let mask = region_of_interest(capture_dir, &spec, exemplar.image.width, exemplar.image.height).stage("read")?;
+
+    // 3. Chart and white balance.
+    let t = Instant::now();
+    let outcome: ChartOutcome =
+        chart::find_chart(&exemplar.image, exemplar.clipped.as_ref(), &spec.chart, &settings.chart, &exemplar_path).stage("chart")?;
+    warnings.extend(outcome.warnings.iter().cloned());
+    let gains = outcome.gains();
+    let white_balance = WhiteBalance { source: if outcome.reading.is_some() { "chart" } else { "none" }, gains };
+    let View { image: mut exemplar_image, clipped: exemplar_clipped, source: exemplar_source, .. } = exemplar;
+    let crop = roi_crop(&mask);
+    let mut photo = exemplar_image.crop(crop.0, crop.1, crop.2, crop.3);
+    drop(std::mem::take(&mut exemplar_image.pixels));
+    let clipped_crop = exemplar_clipped.as_ref().map(|m| crop_mask(m, crop));
+    chart::apply_white_balance(&mut photo, gains, clipped_crop.as_ref());
+    let View { image: mut probe_image, clipped: probe_clipped, source: probe_source, .. } = probe_view;
+    chart::apply_white_balance(&mut probe_image, gains, probe_clipped.as_ref());
+    timings.insert("chart".to_string(), ms_since(t));
+
+    // 4. Denoise and downsample (paper section 3.1) on the region of interest.
+    let t = Instant::now();
+    let roi = crop_mask(&mask, crop);
+    let prepared = prepare::prepare(&photo, &roi, &settings.estimator.prefilter, &exemplar_path).stage("denoise")?;
+    timings.insert("denoise".to_string(), ms_since(t));
+
+    // 5. Probe.
+    let t = Instant::now();
+    let layout = match spec.probe.kind {
+        ProbeKind::Equirect => ProbeLayout::Equirect { yaw_deg: spec.probe.yaw_deg },
+        ProbeKind::Mirrorball => ProbeLayout::MirrorBall {
+            circle: spec.probe.circle.unwrap_or([0.0; 3]),
+            reflectance: spec.probe.ball_reflectance,
+        },
+    };
+    let (probe, probe_warnings) = probe_from_image(probe_image, layout, &probe_path).stage("probe")?;
+    warnings.extend(probe_warnings);
+    let integrator = Integrator::new(&probe);
+    timings.insert("probe".to_string(), ms_since(t));
+
+    // 6. Estimate.
+    let t = Instant::now();
+    let frontal = match spec.exemplar.frontal {
+        Some([x, y, w, h]) => Some(frontal_in_crop([x as usize, y as usize, w as usize, h as usize], crop, &mask, capture_dir).stage("read")?),
+        None => None,
+    };
+    let est = estimate::estimate_prepared(&prepared, frontal, &integrator, &settings.estimator).stage("estimate")?;
+    timings.insert("estimate".to_string(), ms_since(t));
+
+    if spec.mesostructure.is_some() {
+        warnings.push("[mesostructure] is not synthesised by this version of swatch: the package holds the BRDF only".into());
+    }
+
+    // 7. Write the package.
+    let t = Instant::now();
+    let size = prepared.mask.bounding_box().map(|(_, _, _, h)| h).unwrap_or(256).clamp(64, 512);
+    let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
+    let mut material = MaterialJson::new(name, &est, &settings.estimator, white_balance.clone(), &warnings);
+    let all_warnings = material.diagnostics.warnings.clone();
+    timings.insert("total".to_string(), ms_since(t_all));
+    material.timings_ms = timings.clone();
+    let mut value = serde_json::to_value(&material).map_err(|e| Error::Usage(format!("serialising material.json: {e}"))).stage("write")?;
+    if let Value::Object(map) = &mut value {
+        map.insert("chart".into(), serde_json::to_value(&outcome.reading).unwrap_or(Value::Null));
+        map.insert(
+            "inputs".into(),
+            json!({
+                "exemplar": exemplar_source,
+                "probe": probe_source,
+                "exemplar_hdr": {"crop_px": [crop.0, crop.1, crop.2, crop.3], "scale": prepared.scale},
+            }),
+        );
+        map.insert("estimate_steps_ms".into(), serde_json::to_value(&est.timings_ms).unwrap_or(Value::Null));
+    }
+    package::write_package(dest, |dir| {
+        package::write_json(dir, "material.json", &value)?;
+        package::write_renders(dir, &sphere, &prepared.image, &prepared.mask)?;
+        io::write_exr(&dir.join("exemplar_hdr.exr"), &prepared.image)?;
+        io::write_exr(&dir.join("probe_hdr.exr"), &probe.image)
+    })
+    .stage("write")?;
+    let mut timings = timings;
+    timings.insert("write".to_string(), ms_since(t));
+    Ok(ProcessReport { name: name.to_string(), package: dest.to_path_buf(), brdf: est.brdf, white_balance, warnings: all_warnings, timings_ms: timings })
+}
+
+/// The frontal window `[x, y, w, h]` (exemplar pixels) in the crop's coordinates.
+fn frontal_in_crop(f: [usize; 4], crop: (usize, usize, usize, usize), mask: &Mask, dir: &Path) -> Result<Frontal> {
+    let [x, y, w, h] = f;
+    let (cx, cy, cw, ch) = crop;
+    if x + w > mask.width || y + h > mask.height {
+        return Err(Error::invalid(
+            dir.join("capture.toml"),
+            format!("[exemplar] frontal = [{x}, {y}, {w}, {h}] reaches outside the {}x{} exemplar photo", mask.width, mask.height),
+        ));
+    }
+    let (x0, y0) = (x.max(cx), y.max(cy));
+    let (x1, y1) = ((x + w).min(cx + cw), (y + h).min(cy + ch));
+    if x1 <= x0 || y1 <= y0 {
+        return Err(Error::invalid(dir.join("capture.toml"), format!("[exemplar] frontal = [{x}, {y}, {w}, {h}] lies outside the region of interest")));
+    }
+    Ok(Frontal { x: x0 - cx, y: y0 - cy, w: x1 - x0, h: y1 - y0 })
+}
