@@ -1,7 +1,6 @@
 //! Image file reading and writing (`swatch::io`), cross-checked against OpenImageIO's `oiiotool`.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use swatch::image::{Mask, RgbImage};
 use swatch::io::{
@@ -9,22 +8,10 @@ use swatch::io::{
 };
 
 /// A fresh, empty scratch folder for one test (see `util::scratch`).
+use crate::util::oiiotool;
+
 fn scratch(test: &str) -> PathBuf {
     crate::util::scratch(&format!("io-{test}"))
-}
-
-/// Runs `oiiotool` with `args`, panicking with its stderr on failure; returns stdout.
-fn oiiotool(args: &[&str]) -> String {
-    let out = Command::new("oiiotool")
-        .args(args)
-        .output()
-        .expect("oiiotool not found: install openimageio-tools (make setup)");
-    assert!(
-        out.status.success(),
-        "oiiotool {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 fn path_str(p: &Path) -> &str {
@@ -176,32 +163,7 @@ fn exr_stats_match_oiiotool() {
     assert!(text.contains("channel list: R, G, B"), "{text}");
     assert!(text.contains("compression: \"zip\""), "{text}");
 
-    // oiiotool prints `    Stats Min: 0.010000 0.500000 0.050000 (float)`, values as %f.
-    let stat = |label: &str| -> Vec<f64> {
-        let line = text
-            .lines()
-            .find_map(|l| l.trim().strip_prefix(label))
-            .unwrap_or_else(|| panic!("no `{label}` line in:\n{text}"));
-        let values: Vec<f64> = line
-            .split_whitespace()
-            .take_while(|w| !w.starts_with('('))
-            .map(|w| w.parse().expect("stat value"))
-            .collect();
-        assert_eq!(values.len(), 3, "`{label}` line: {line}");
-        values
-    };
-    let (min, max, avg) = (stat("Stats Min:"), stat("Stats Max:"), stat("Stats Avg:"));
-    for c in 0..3 {
-        let channel = img.pixels.iter().map(|p| f64::from(p[c]));
-        let lo = channel.clone().fold(f64::INFINITY, f64::min);
-        let hi = channel.clone().fold(f64::NEG_INFINITY, f64::max);
-        let mean = channel.sum::<f64>() / img.pixels.len() as f64;
-        // %f keeps 6 decimals (5e-7 absolute); the average is a float sum (relative ~1e-6).
-        let close = |a: f64, b: f64| (a - b).abs() <= 6e-7 + 2e-6 * b.abs();
-        assert!(close(min[c], lo), "channel {c} min: oiiotool {} swatch {lo}", min[c]);
-        assert!(close(max[c], hi), "channel {c} max: oiiotool {} swatch {hi}", max[c]);
-        assert!(close(avg[c], mean), "channel {c} avg: oiiotool {} swatch {mean}", avg[c]);
-    }
+    crate::util::assert_oiiotool_stats(&text, &img);
 }
 
 #[test]

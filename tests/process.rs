@@ -13,7 +13,7 @@ use swatch::image::RgbImage;
 use swatch::io;
 use swatch::synth::capture::{write_capture, SyntheticCapture, SyntheticTruth};
 
-use crate::util::scratch;
+use crate::util::{assert_oiiotool_stats, oiiotool, scratch};
 
 fn swatch(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_swatch")).args(args).output().expect("run swatch")
@@ -46,7 +46,6 @@ fn nothing_staged(outbox: &Path) {
 }
 
 /// Runs `swatch process` on `capture` into `outbox`.
-#[allow(dead_code)]
 fn process(capture: &Path, outbox: &Path) -> Output {
     swatch(&["process", capture.to_str().expect("utf-8"), "--out", outbox.to_str().expect("utf-8")])
 }
@@ -85,6 +84,13 @@ fn process_synthetic(root: &Path, name: &str, extra: &[&str]) -> (SyntheticCaptu
 fn check_package(pkg: &Path, name: &str, truth: &SyntheticTruth) -> Value {
     for f in ["material.json", "preview.png", "sphere.exr", "exemplar_hdr.exr", "probe_hdr.exr"] {
         assert!(pkg.join(f).is_file(), "package lacks {f}");
+    }
+    // OpenImageIO reads every EXR the station writes, with R, G, B and our values.
+    for f in ["sphere.exr", "exemplar_hdr.exr", "probe_hdr.exr"] {
+        let path = pkg.join(f);
+        let text = oiiotool(&["--info", "-v", "--stats", path.to_str().expect("utf-8")]);
+        assert!(text.contains("3 channel") && text.contains("channel list: R, G, B"), "{f}: {text}");
+        assert_oiiotool_stats(&text, &io::read_radiance(&path).expect("read back"));
     }
     let m = json(&pkg.join("material.json"));
     assert_eq!(m["schema"], "swatch.material/1");
@@ -169,3 +175,120 @@ fn the_chart_reference_is_24_patches_with_neutrals_last() {
     assert!((x0 + s + r.margin_units - r.box_units[0]).abs() < 1e-4 && (y0 + s + r.margin_units - r.box_units[1]).abs() < 1e-4);
 }
 
+
+/// A small bracketed capture (320x200, three exemplar and four probe brackets, 128x64 probe)
+/// for the bad-input tests.
+fn small_capture(dir: &Path) {
+    let pano = swatch::cv::resize_area(&bundled_panorama(), 128, 64).expect("resize");
+    let mut cap = capture_under(pano);
+    cap.width = 320;
+    cap.height = 200;
+    cap.exemplar_brackets = 3;
+    cap.probe_brackets = 4;
+    write_capture(dir, &cap).expect("write capture");
+}
+
+/// Every file under `dir` with its bytes, sorted (to prove the inbox is left untouched).
+fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).expect("read dir").flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((p.clone(), std::fs::read(&p).expect("read")));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn jpeg_codes(path: &Path) -> (usize, usize, Vec<u8>) {
+    let img = image::open(path).expect("decode JPEG").to_rgb8();
+    (img.width() as usize, img.height() as usize, img.into_raw())
+}
+
+fn shot_exif() -> Vec<u8> {
+    swatch::synth::camera::exif_for(&swatch::synth::camera::Shot { t: (1, 100), n: 8.0, iso: 100 }).expect("exif")
+}
+
+#[test]
+fn bad_captures_get_an_error_json_naming_the_problem_and_nothing_else() {
+    use swatch::synth::camera::write_jpeg;
+    let root = scratch("process-bad");
+    let base = root.join("base");
+    small_capture(&base);
+    type Breakage = fn(&Path);
+    let cases: Vec<(&str, Breakage, &str, &[&str])> = vec![
+        ("truncated_jpeg", |d| {
+            let p = d.join("exemplar/IMG_0002.jpg");
+            let bytes = std::fs::read(&p).expect("read");
+            std::fs::write(&p, &bytes[..bytes.len() / 2]).expect("write");
+        }, "IMG_0002.jpg", &["truncated"]),
+        ("different_sizes", |d| {
+            let (_, _, codes) = jpeg_codes(&d.join("exemplar/IMG_0003.jpg"));
+            write_jpeg(&d.join("exemplar/IMG_0003.jpg"), 100, 80, &codes[..100 * 80 * 3], Some(shot_exif()), 90).expect("jpeg");
+        }, "IMG_0003.jpg", &["same size"]),
+        ("single_bracket", |d| {
+            std::fs::remove_file(d.join("exemplar/IMG_0002.jpg")).expect("rm");
+            std::fs::remove_file(d.join("exemplar/IMG_0003.jpg")).expect("rm");
+        }, "IMG_0001.jpg", &["only one bracket"]),
+        ("all_clipped", |d| {
+            for i in 1..=3 {
+                let p = d.join(format!("exemplar/IMG_000{i}.jpg"));
+                let (w, h, _) = jpeg_codes(&p);
+                write_jpeg(&p, w, h, &vec![255u8; w * h * 3], Some(shot_exif()), 90).expect("jpeg");
+            }
+        }, "IMG_0001.jpg", &["clipped", "shorter exposure"]),
+        ("missing_exif", |d| {
+            let p = d.join("exemplar/IMG_0002.jpg");
+            let (w, h, codes) = jpeg_codes(&p);
+            write_jpeg(&p, w, h, &codes, None, 90).expect("jpeg");
+        }, "IMG_0002.jpg", &["[exposures]"]),
+        ("missing_probe", |d| std::fs::remove_dir_all(d.join("probe")).expect("rm"), "missing_probe", &["no probe"]),
+        ("toml_typo", |d| {
+            let p = d.join("capture.toml");
+            let text = std::fs::read_to_string(&p).expect("read").replace("kind = ", "kidn = ");
+            std::fs::write(&p, text).expect("write");
+        }, "capture.toml", &["kidn", "line"]),
+    ];
+    let outbox = root.join("outbox");
+    for (name, breakage, file, words) in cases {
+        let dir = root.join("inbox").join(name);
+        copy_dir(&base, &dir);
+        breakage(&dir);
+        let before = snapshot(&dir);
+        let o = process(&dir, &outbox);
+        assert!(!o.status.success(), "{name}: a broken capture must fail");
+        let pkg = outbox.join(name);
+        let files: Vec<String> =
+            std::fs::read_dir(&pkg).expect("package folder").flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+        assert_eq!(files, ["error.json"], "{name}: only error.json, got {files:?}");
+        let e = json(&pkg.join("error.json"));
+        let msg = e["message"].as_str().expect("message");
+        println!("{name}: [{}] {msg}", e["stage"]);
+        assert_eq!(e["schema"], "swatch.error/1");
+        assert!(msg.contains(file), "{name}: message does not name {file}: {msg}");
+        for w in words {
+            assert!(msg.contains(w), "{name}: message lacks {w:?}: {msg}");
+        }
+        assert!(String::from_utf8_lossy(&o.stderr).contains("error.json"), "{name}: stderr should point at error.json");
+        assert_eq!(snapshot(&dir), before, "{name}: the capture folder was modified");
+        nothing_staged(&outbox);
+    }
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("mkdir");
+    for e in std::fs::read_dir(from).expect("read").flatten() {
+        let (src, dst) = (e.path(), to.join(e.file_name()));
+        if src.is_dir() {
+            copy_dir(&src, &dst);
+        } else {
+            std::fs::copy(&src, &dst).expect("copy");
+        }
+    }
+}

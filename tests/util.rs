@@ -60,3 +60,40 @@ pub fn synthetic_probe(sun_u: f32, sun_v: f32) -> Probe {
     }
     Probe::from_equirect(img, 0.0, Path::new("synthetic")).expect("valid probe").0
 }
+
+/// Runs `oiiotool` with `args`, panicking with its stderr on failure; returns stdout.
+pub fn oiiotool(args: &[&str]) -> String {
+    let out = std::process::Command::new("oiiotool")
+        .args(args)
+        .output()
+        .expect("oiiotool not found: install openimageio-tools (make setup)");
+    assert!(out.status.success(), "oiiotool {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Checks the `Stats Min/Max/Avg` lines of `oiiotool --stats` output `text` against `img`'s
+/// own per-channel statistics (three channels). oiiotool prints values as %f (6 decimals,
+/// 5e-7 absolute) and averages in float (relative ~1e-6).
+pub fn assert_oiiotool_stats(text: &str, img: &RgbImage) {
+    let stat = |label: &str| -> Vec<f64> {
+        let line = text
+            .lines()
+            .find_map(|l| l.trim().strip_prefix(label))
+            .unwrap_or_else(|| panic!("no `{label}` line in:\n{text}"));
+        let values: Vec<f64> =
+            line.split_whitespace().take_while(|w| !w.starts_with('(')).map(|w| w.parse().expect("stat value")).collect();
+        assert_eq!(values.len(), 3, "`{label}` line: {line}");
+        values
+    };
+    let (min, max, avg) = (stat("Stats Min:"), stat("Stats Max:"), stat("Stats Avg:"));
+    for c in 0..3 {
+        let channel = img.pixels.iter().map(|p| f64::from(p[c]));
+        let lo = channel.clone().fold(f64::INFINITY, f64::min);
+        let hi = channel.clone().fold(f64::NEG_INFINITY, f64::max);
+        let mean = channel.sum::<f64>() / img.pixels.len() as f64;
+        let close = |a: f64, b: f64| (a - b).abs() <= 6e-7 + 2e-6 * b.abs();
+        assert!(close(min[c], lo), "channel {c} min: oiiotool {} swatch {lo}", min[c]);
+        assert!(close(max[c], hi), "channel {c} max: oiiotool {} swatch {hi}", max[c]);
+        assert!(close(avg[c], mean), "channel {c} avg: oiiotool {} swatch {mean}", avg[c]);
+    }
+}
