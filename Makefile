@@ -11,10 +11,11 @@ setup:
 build: setup
 	$(CARGO) build --release
 
-# Estimates the material of the bundled sample capture and says where the package is.
+# Processes the bundled bracketed capture (JPEG brackets with EXIF, a colour chart) into a
+# material package and says where it is.
 demo: build
-	./target/release/swatch estimate tests/data/sample_capture --out out/sample_capture
-	@echo "material package written to out/sample_capture/ (material.json, sphere.exr, preview.png)"
+	./target/release/swatch process tests/data/bracketed_capture --out out
+	@echo "material package written to out/bracketed_capture/ (material.json, preview.png, sphere.exr, exemplar_hdr.exr, probe_hdr.exr)"
 
 # The whole test suite (tests that need ../shared skip with a message when it is absent).
 test: setup
@@ -23,6 +24,8 @@ test: setup
 # Speed against error for each speed setting and both methods, beside the paper's Table 3.
 bench: setup
 	$(CARGO) bench --bench estimate
+	$(CARGO) bench --bench hdr
+	$(CARGO) bench --bench process
 
 clean:
 	$(CARGO) clean

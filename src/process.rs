@@ -34,6 +34,9 @@ use crate::render::Integrator;
 /// Schema identifier of error.json.
 pub const ERROR_SCHEMA: &str = "swatch.error/1";
 
+/// Largest side of the preview sphere, pixels.
+const PREVIEW_MAX_PX: usize = 256;
+
 /// Pixels of context kept around the region of interest when the exemplar is cropped.
 const CROP_MARGIN: usize = 8;
 
@@ -51,6 +54,10 @@ pub struct ProcessSettings {
     pub response: Option<PathBuf>,
     /// The chart stage's settings.
     pub chart: ChartSettings,
+    /// The region of interest is shrunk (whole factors, area averaging) until its longer side
+    /// is at most this many pixels before denoising; the estimator halves it again. Photos of
+    /// many megapixels carry far more pixels than the profile match needs.
+    pub max_roi_px: usize,
 }
 
 impl Default for ProcessSettings {
@@ -61,6 +68,7 @@ impl Default for ProcessSettings {
             align: true,
             response: None,
             chart: ChartSettings::default(),
+            max_roi_px: 1024,
         }
     }
 }
@@ -196,18 +204,31 @@ fn merge_view(
     spec: &CaptureSpec,
     response: Option<&Response>,
     settings: &ProcessSettings,
+    timings: &mut BTreeMap<String, f64>,
+    label: &str,
 ) -> Result<(View, Option<Response>)> {
+    let mut time = |step: &str, t: Instant| {
+        *timings.entry(format!("{label}_{step}")).or_insert(0.0) += ms_since(t);
+    };
+    let t = Instant::now();
     let mut set = hdr::read_brackets(dir, &spec.exposures)?;
+    time("read", t);
+    let t = Instant::now();
     let offsets = if settings.align { hdr::align::align(&mut set, &AlignSettings::default())? } else { Vec::new() };
+    time("align", t);
+    let t = Instant::now();
     let recovered = match (set.depth(), response) {
         (BitDepth::Eight, None) => Some(hdr::calibrate_debevec(&set)?),
         _ => None,
     };
+    time("response", t);
+    let t = Instant::now();
     let used = match set.depth() {
         BitDepth::Eight => recovered.as_ref().or(response),
         BitDepth::Sixteen => None,
     };
     let merged = hdr::merge(&set, used, &settings.merge)?;
+    time("merge", t);
     let mut warnings: Vec<String> = set.warnings().to_vec();
     warnings.extend(merged.warnings.iter().cloned());
     let source = json!({
@@ -289,7 +310,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     // 2. Merge: one response for both views.
     let t = Instant::now();
     let (exemplar, recovered) = match &exemplar_input {
-        ViewInput::Brackets(d) => merge_view(d, &spec, calib_response.as_ref(), settings).stage("merge")?,
+        ViewInput::Brackets(d) => merge_view(d, &spec, calib_response.as_ref(), settings, &mut timings, "exemplar").stage("merge")?,
         ViewInput::Merged(p) => (read_merged(p).stage("read")?, None),
     };
     let response = calib_response.as_ref().or(recovered.as_ref());
@@ -300,7 +321,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
                     "the exemplar was merged elsewhere but the probe is bracketed: the probe's response was recovered from its own brackets, so the two may not share units (albedos then scale); give a calib/ response".into(),
                 );
             }
-            merge_view(d, &spec, response, settings).stage("merge")?.0
+            merge_view(d, &spec, response, settings, &mut timings, "probe").stage("merge")?.0
         }
         ViewInput::Merged(p) => read_merged(p).stage("read")?,
     };
@@ -314,7 +335,9 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
         ViewInput::Brackets(d) | ViewInput::Merged(d) => d.clone(),
     };
 
+    let t = Instant::now();
     let mask = region_of_interest(capture_dir, &spec, exemplar.image.width, exemplar.image.height).stage("read")?;
+    *timings.entry("read".to_string()).or_insert(0.0) += ms_since(t);
 
     // 3. Chart and white balance.
     let t = Instant::now();
@@ -329,14 +352,21 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     drop(std::mem::take(&mut exemplar_image.pixels));
     let clipped_crop = exemplar_clipped.as_ref().map(|m| crop_mask(m, crop));
     chart::apply_white_balance(&mut photo, gains, clipped_crop.as_ref());
+    drop(clipped_crop);
     let View { image: mut probe_image, clipped: probe_clipped, source: probe_source, .. } = probe_view;
     chart::apply_white_balance(&mut probe_image, gains, probe_clipped.as_ref());
     timings.insert("chart".to_string(), ms_since(t));
 
     // 4. Denoise and downsample (paper section 3.1) on the region of interest.
     let t = Instant::now();
-    let roi = crop_mask(&mask, crop);
+    let mut roi = crop_mask(&mask, crop);
+    let shrink = shrink_factor(crop.2.max(crop.3), settings.max_roi_px);
+    if shrink > 1 {
+        photo = shrink_image(&photo, shrink).stage("denoise")?;
+        roi = shrink_mask(&roi, shrink);
+    }
     let prepared = prepare::prepare(&photo, &roi, &settings.estimator.prefilter, &exemplar_path).stage("denoise")?;
+    drop(photo);
     timings.insert("denoise".to_string(), ms_since(t));
 
     // 5. Probe.
@@ -359,6 +389,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
         Some([x, y, w, h]) => Some(frontal_in_crop([x as usize, y as usize, w as usize, h as usize], crop, &mask, capture_dir).stage("read")?),
         None => None,
     };
+    let frontal = frontal.map(|f| Frontal { x: f.x / shrink, y: f.y / shrink, w: f.w.div_ceil(shrink).max(1), h: f.h.div_ceil(shrink).max(1) });
     let est = estimate::estimate_prepared(&prepared, frontal, &integrator, &settings.estimator).stage("estimate")?;
     timings.insert("estimate".to_string(), ms_since(t));
 
@@ -368,8 +399,10 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
 
     // 7. Write the package.
     let t = Instant::now();
-    let size = prepared.mask.bounding_box().map(|(_, _, _, h)| h).unwrap_or(256).clamp(64, 512);
+    let size = prepared.mask.bounding_box().map(|(_, _, _, h)| h).unwrap_or(256).clamp(64, PREVIEW_MAX_PX);
     let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
+    timings.insert("preview".to_string(), ms_since(t));
+    let t = Instant::now();
     let mut material = MaterialJson::new(name, &est, &settings.estimator, white_balance.clone(), &warnings);
     let all_warnings = material.diagnostics.warnings.clone();
     timings.insert("total".to_string(), ms_since(t_all));
@@ -382,7 +415,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
             json!({
                 "exemplar": exemplar_source,
                 "probe": probe_source,
-                "exemplar_hdr": {"crop_px": [crop.0, crop.1, crop.2, crop.3], "scale": prepared.scale},
+                "exemplar_hdr": {"crop_px": [crop.0, crop.1, crop.2, crop.3], "scale": prepared.scale * shrink},
             }),
         );
         map.insert("estimate_steps_ms".into(), serde_json::to_value(&est.timings_ms).unwrap_or(Value::Null));
@@ -397,6 +430,30 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     let mut timings = timings;
     timings.insert("write".to_string(), ms_since(t));
     Ok(ProcessReport { name: name.to_string(), package: dest.to_path_buf(), brdf: est.brdf, white_balance, warnings: all_warnings, timings_ms: timings })
+}
+
+/// Smallest whole factor that brings `long` pixels to at most `max` (1 when already there).
+fn shrink_factor(long: usize, max: usize) -> usize {
+    long.div_ceil(max.max(64)).max(1)
+}
+
+/// `img` shrunk by the whole factor `k` (OpenCV `INTER_AREA`: each pixel the mean of a k x k
+/// block; a partial block at the edge is dropped).
+fn shrink_image(img: &RgbImage, k: usize) -> Result<RgbImage> {
+    let (w, h) = (img.width / k, img.height / k);
+    crate::cv::resize_area(&img.crop(0, 0, w * k, h * k), w, h)
+}
+
+/// `mask` shrunk by `k`: a pixel is inside only when its whole k x k block is.
+fn shrink_mask(mask: &Mask, k: usize) -> Mask {
+    let (w, h) = (mask.width / k, mask.height / k);
+    let mut out = Mask::filled(w, h, false);
+    for y in 0..h {
+        for x in 0..w {
+            out.inside[y * w + x] = (0..k).all(|dy| (0..k).all(|dx| mask.inside[(y * k + dy) * mask.width + x * k + dx]));
+        }
+    }
+    out
 }
 
 /// The frontal window `[x, y, w, h]` (exemplar pixels) in the crop's coordinates.

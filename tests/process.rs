@@ -292,3 +292,29 @@ fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// Regenerates the bundled bracketed capture `tests/data/bracketed_capture` (what `make demo`
+/// processes): `cargo test --release --test tests process::regenerate_bundled_bracketed_capture -- --ignored`.
+#[test]
+#[ignore]
+fn regenerate_bundled_bracketed_capture() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bracketed_capture");
+    write_capture(&dir, &capture_under(bundled_panorama())).expect("write capture");
+}
+
+#[test]
+fn the_bundled_bracketed_capture_processes() {
+    let root = scratch("process-bundled");
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bracketed_capture");
+    let truth: Value = json(&src.join("truth.json"));
+    let outbox = root.join("outbox");
+    let o = process(&src, &outbox);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = json(&outbox.join("bracketed_capture/material.json"));
+    assert_eq!(m["white_balance"]["source"], "chart");
+    let (est, t) = (&m["brdf"]["diffuse_albedo"], &truth["brdf"]["diffuse_albedo"]);
+    for c in 0..3 {
+        let (a, b) = (est[c].as_f64().expect("num"), t[c].as_f64().expect("num"));
+        assert!((a - b).abs() < 0.06, "rho_d channel {c}: {a} vs truth {b}");
+    }
+}

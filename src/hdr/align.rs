@@ -50,6 +50,13 @@ pub fn align(set: &mut BracketSet, settings: &AlignSettings) -> Result<Vec<(i32,
             }
         })
         .collect();
+    // Large frames are aligned on a box-averaged copy of at most ALIGN_MAX_SIDE pixels (the
+    // shifts scaled back: within half the factor of the full-resolution shift, far below what
+    // the estimator, working at 1/8 of a 24-megapixel frame, can see).
+    let factor = w.max(h).div_ceil(ALIGN_MAX_SIDE).max(1);
+    let eight: Vec<std::borrow::Cow<'_, [u8]>> =
+        if factor > 1 { eight.iter().map(|img| std::borrow::Cow::Owned(box_shrink(img, w, h, factor))).collect() } else { eight };
+    let (w, h) = if factor > 1 { (w / factor, h / factor) } else { (w, h) };
     // The coarsest pyramid level (2^(max_bits - 1) times smaller) must keep enough pixels for
     // its bitmaps to mean something: at least MIN_TOP_LEVEL_PX on the short side.
     let short = w.min(h).max(1) as f64;
@@ -76,13 +83,40 @@ pub fn align(set: &mut BracketSet, settings: &AlignSettings) -> Result<Vec<(i32,
             (0, 0)
         };
         let base = offsets[towards];
-        offsets[i] = (base.0 + step.0, base.1 + step.1);
+        let f = factor as i32;
+        offsets[i] = (base.0 + step.0 * f, base.1 + step.1 * f);
     }
     drop(eight);
     for (i, &o) in offsets.iter().enumerate() {
         set.set_offset(i, o)?;
     }
     Ok(offsets)
+}
+
+/// Longest side, pixels, of the copy alignment runs on.
+pub const ALIGN_MAX_SIDE: usize = 2048;
+
+/// Interleaved 8-bit RGB `w x h` shrunk by the whole factor `k` (mean of each k x k block,
+/// partial blocks dropped).
+fn box_shrink(rgb: &[u8], w: usize, h: usize, k: usize) -> Vec<u8> {
+    let (sw, sh) = (w / k, h / k);
+    let mut out = vec![0u8; sw * sh * 3];
+    let n = (k * k) as u32;
+    for y in 0..sh {
+        for x in 0..sw {
+            let mut acc = [0u32; 3];
+            for dy in 0..k {
+                let row = ((y * k + dy) * w + x * k) * 3;
+                for px in rgb[row..row + k * 3].chunks_exact(3) {
+                    (0..3).for_each(|c| acc[c] += u32::from(px[c]));
+                }
+            }
+            for c in 0..3 {
+                out[(y * sw + x) * 3 + c] = ((acc[c] + n / 2) / n) as u8;
+            }
+        }
+    }
+    out
 }
 
 /// A shift is kept when its bitmaps disagree on fewer than this fraction of the pixels that
