@@ -18,7 +18,7 @@ use image::ImageEncoder as _;
 use swatch::hdr::align::{align, AlignSettings};
 use swatch::hdr::brackets::{read_bracket_files, read_brackets, BracketSet, Codes, Exposure};
 use swatch::hdr::merge::{debevec_weight, merge, MergeMode, MergeSettings};
-use swatch::hdr::response::{calibrate_debevec, Response};
+use swatch::hdr::response::{calibrate_debevec, calibrate_debevec_with, CalibrateSettings, Response};
 use swatch::hdr::Bracket;
 use swatch::image::RgbImage;
 use swatch::synth::SplitMix64;
@@ -374,10 +374,13 @@ fn robust_mode_is_within_3_percent_of_truth_and_beats_opencv() {
     let truth = truth();
     let valid = evaluation_mask(&set);
     let per_capture = calibrate_debevec(&set).expect("calibrate");
+    let per_capture_opencv = calibrate_debevec_with(&set, &CalibrateSettings::opencv()).expect("calibrate");
     let calib = calib_response(&dir);
     let known = true_response();
     let mut errs = BTreeMap::new();
-    for (rname, response) in [("per-capture", &per_capture), ("calib/", &calib), ("true", &known)] {
+    for (rname, response) in
+        [("per-capture", &per_capture), ("OpenCV per-capture", &per_capture_opencv), ("calib/", &calib), ("true", &known)]
+    {
         let robust = merge(&set, Some(response), &MergeSettings::default()).expect("robust");
         let debevec = merge(&set, Some(response), &MergeSettings::mode(MergeMode::Debevec)).expect("debevec");
         let opencv = opencv_merge(&set, response);
@@ -397,7 +400,7 @@ fn robust_mode_is_within_3_percent_of_truth_and_beats_opencv() {
     }
     // OpenCV's own pipeline (CalibrateDebevec on the capture, then MergeDebevec) against the
     // default swatch path (response from calib/, robust merge).
-    let (opencv_pipeline, swatch_default) = (errs["per-capture"].2, errs["calib/"].0);
+    let (opencv_pipeline, swatch_default) = (errs["OpenCV per-capture"].2, errs["calib/"].0);
     eprintln!(
         "OpenCV pipeline {:.2}% vs swatch default {:.2}%",
         100.0 * opencv_pipeline,
