@@ -136,19 +136,19 @@ fn a_bracketed_capture_with_a_calibrated_response_recovers_the_brdf() {
     assert!(e[0] < 0.015 && e[1] < 0.01 && e[2] < 0.3, "BRDF not recovered within margins: {e:?}");
 }
 
-// Without a calib/ response the curve is recovered from this capture's own brackets, which
-// (mostly one backdrop, a chart and an object) constrain it poorly: measured rho_d 0.037,
-// rho_s 0.021, m 54 % off, neutral residual 0.14 (Debevec-Malik shape error in the toe and
-// around code 180 in red). Bounds are those measurements with some room; the README says to
-// calibrate the camera once.
+// Without a calib/ response the curve is recovered from this capture's own brackets (mostly
+// one backdrop, a chart and an object: few distinct radiances). Measured with the default
+// polynomial response: rho_d 0.0083, rho_s 0.0014, m 1.5 %, neutral residual 0.025 (OpenCV's
+// CalibrateDebevec gave rho_d 0.037, rho_s 0.021, m 54 %, residual 0.14). Bounds as for the
+// calibrated case.
 #[test]
 fn a_bracketed_capture_with_a_per_capture_response_is_processed() {
     let root = scratch("process-per-capture");
     let (_, truth, pkg) = process_synthetic(&root, "ceramic", &[]);
     let m = check_package(&pkg, "ceramic", &truth);
-    check_white_balance(&m, &truth, 0.25);
+    check_white_balance(&m, &truth, 0.06);
     let e = check_recovered("per-capture response", &m, &truth);
-    assert!(e[0] < 0.06 && e[1] < 0.04 && e[2] < 0.75, "BRDF too far off: {e:?}");
+    assert!(e[0] < 0.015 && e[1] < 0.01 && e[2] < 0.3, "BRDF not recovered within margins: {e:?}");
 }
 
 #[test]
@@ -317,4 +317,32 @@ fn the_bundled_bracketed_capture_processes() {
         let (a, b) = (est[c].as_f64().expect("num"), t[c].as_f64().expect("num"));
         assert!((a - b).abs() < 0.06, "rho_d channel {c}: {a} vs truth {b}");
     }
+}
+
+/// Largest relative deviation of `resp` from the synthetic camera's true curve over codes
+/// `lo..=hi`, each channel scaled to agree at code 128 (the scale response recovery leaves free).
+fn response_deviation(resp: &swatch::hdr::Response, truth: &swatch::hdr::Response, lo: usize, hi: usize) -> f32 {
+    (0..3)
+        .map(|c| {
+            let k = resp.values()[128][c] / truth.values()[128][c];
+            (lo..=hi).map(|z| (resp.values()[z][c] / (k * truth.values()[z][c]) - 1.0).abs()).fold(0.0, f32::max)
+        })
+        .fold(0.0, f32::max)
+}
+
+// A capture that is mostly backdrop is the hard case for response recovery. Measured on the
+// bundled capture's exemplar brackets, worst deviation over codes 30..248 and channels:
+// swatch's default (polynomial, degree 4) 0.050, the weighted free-form solve 0.30, OpenCV's
+// CalibrateDebevec 0.91. Bounds: 0.08 for the default, and at least 3x better than OpenCV.
+#[test]
+fn the_polynomial_response_recovers_the_camera_curve_where_opencv_does_not() {
+    use swatch::hdr::response::{calibrate_debevec_with, CalibrateSettings};
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bracketed_capture/exemplar");
+    let set = swatch::hdr::read_brackets(&dir, &Default::default()).expect("brackets");
+    let truth = swatch::synth::camera::Camera::default().true_response();
+    let ours = response_deviation(&calibrate_debevec_with(&set, &CalibrateSettings::default()).expect("default"), &truth, 30, 248);
+    let opencv = response_deviation(&calibrate_debevec_with(&set, &CalibrateSettings::opencv()).expect("opencv"), &truth, 30, 248);
+    println!("worst deviation from the true curve, codes 30..248: swatch {ours:.3}, OpenCV {opencv:.3}");
+    assert!(ours < 0.08, "default response {ours} off the true curve");
+    assert!(ours * 3.0 < opencv, "default response {ours} not clearly better than OpenCV's {opencv}");
 }

@@ -158,12 +158,23 @@ pub enum CalibrateSolver {
     /// areas spread evenly over each channel's codes in the middle bracket; solved by OpenCV
     /// `solve` (QR).
     Weighted,
+    /// swatch: Mitsunaga and Nayar's polynomial response (1999): `f^-1(z / 255)` a polynomial
+    /// of the given degree, fitted by linear least squares to the known exposure ratios of
+    /// every pair of brackets at the stratified sample pixels (clipped and near-black samples
+    /// left out). A few coefficients instead of 256 free values: smooth by construction.
+    Polynomial {
+        /// Polynomial degree (3..=9).
+        degree: usize,
+    },
 }
 
 impl Default for CalibrateSettings {
-    /// swatch's weighted solver, 200 samples, lambda 10.
+    /// swatch's polynomial solver, degree 4, 1000 stratified samples. Measured on the bundled
+    /// bracketed capture (mostly backdrop): within 5 % of the true curve at codes 30..248 (at
+    /// code 20 up to 49 %); OpenCV's CalibrateDebevec there up to 91 %, the weighted free-form
+    /// solve up to 30 %; degrees 6 and 8 overfit.
     fn default() -> Self {
-        Self { samples: 200, lambda: 10.0, random: false, solver: CalibrateSolver::Weighted }
+        Self { samples: 1000, lambda: 10.0, random: false, solver: CalibrateSolver::Polynomial { degree: 4 } }
     }
 }
 
@@ -207,6 +218,12 @@ pub fn calibrate_debevec_with(set: &BracketSet, settings: &CalibrateSettings) ->
             )?;
             let how = format!("OpenCV CalibrateDebevec (samples {}, lambda {}, random {})", settings.samples, settings.lambda, settings.random);
             (linear, how)
+        }
+        CalibrateSolver::Polynomial { degree } => {
+            let samples = stratified_samples(set, settings.samples.max(3) as usize);
+            let linear = solve_polynomial(&samples, &times, degree)?;
+            let n = samples[0].len() / 3;
+            (linear, format!("swatch polynomial response (Mitsunaga-Nayar, degree {degree}, {n} stratified samples)"))
         }
         CalibrateSolver::Weighted => {
             let samples = stratified_samples(set, settings.samples.max(3) as usize);
@@ -269,6 +286,63 @@ fn solve_weighted(samples: &[Vec<u8>], times: &[f32], lambda: f32) -> Result<Vec
         let x = crate::cv::least_squares(&a, rows, cols, &b)?;
         for z in 0..CODES {
             out[z][c] = x[z].exp() as f32;
+        }
+    }
+    Ok(out)
+}
+
+/// Fits `f^-1(x) = sum a_k x^k` (x = code / 255, `sum a_k = 1`) per channel to the exposure
+/// ratios of every pair of brackets at the sample pixels (`samples[j]`: bracket `j`'s RGB codes,
+/// `times` ascending), each equation `f^-1(x_hi) - (t_hi / t_lo) f^-1(x_lo) = 0` weighted by
+/// the smaller hat weight of its two codes and divided by a gamma-2.2 guess of its size.
+/// Returns values per code, made positive and increasing, scaled so code 128 maps to 1.
+fn solve_polynomial(samples: &[Vec<u8>], times: &[f32], degree: usize) -> Result<Vec<[f32; 3]>> {
+    if !(3..=9).contains(&degree) {
+        return Err(Error::Usage(format!("polynomial response degree must be 3..=9, got {degree}")));
+    }
+    let n = samples[0].len() / 3;
+    let unknowns = degree; // a_0 .. a_{degree-1}; a_degree = 1 - sum of the others
+    let mut out = vec![[0.0f32; 3]; CODES];
+    for c in 0..3 {
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for i in 0..n {
+            for (j, k) in (0..samples.len()).flat_map(|j| (j + 1..samples.len()).map(move |k| (j, k))) {
+                let (zl, zh) = (samples[j][i * 3 + c], samples[k][i * 3 + c]);
+                let w = data_weight(zl).min(data_weight(zh));
+                if w <= 0.0 {
+                    continue;
+                }
+                let r = f64::from(times[k]) / f64::from(times[j]);
+                let (xl, xh) = (f64::from(zl) / 255.0, f64::from(zh) / 255.0);
+                let scale = w / (xh.powf(2.2) + r * xl.powf(2.2)).max(1e-6);
+                let term = |k: i32| xh.powi(k) - r * xl.powi(k);
+                let last = term(degree as i32);
+                for k in 0..unknowns {
+                    a.push(scale * (term(k as i32) - last));
+                }
+                b.push(-scale * last);
+            }
+        }
+        if b.len() < 4 * unknowns {
+            return Err(Error::Usage(format!(
+                "too few well-exposed sample pairs ({}) to fit a degree-{degree} response",
+                b.len()
+            )));
+        }
+        let coef = crate::cv::least_squares(&a, b.len(), unknowns, &b)?;
+        let a_last = 1.0 - coef.iter().sum::<f64>();
+        let eval = |x: f64| coef.iter().enumerate().map(|(k, &v)| v * x.powi(k as i32)).sum::<f64>() + a_last * x.powi(degree as i32);
+        let mut v: Vec<f64> = (0..CODES).map(|z| eval(z as f64 / 255.0)).collect();
+        // Positive and strictly increasing: a polynomial may dip near code 0.
+        let floor = v[CODES - 1].abs().max(1e-12) * 1e-6;
+        let mut prev = 0.0f64;
+        for x in v.iter_mut() {
+            *x = x.max(floor).max(prev * (1.0 + 1e-6) + floor * 1e-3);
+            prev = *x;
+        }
+        let k = v[128];
+        for z in 0..CODES {
+            out[z][c] = (v[z] / k) as f32;
         }
     }
     Ok(out)
