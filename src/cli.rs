@@ -1,4 +1,5 @@
-//! The command line: `swatch process`, `swatch estimate`, `swatch render` and `swatch merge`. Parses, resolves
+//! The command line: `swatch process`, `swatch estimate`, `swatch render`, `swatch merge`,
+//! `swatch watch` and `swatch status`. Parses, resolves
 //! inputs, calls the stages and prints one summary line; no algorithm lives here.
 
 use crate::capture::{merged_files, CaptureSpec, ProbeKind, Roi};
@@ -36,6 +37,52 @@ pub enum Command {
     Render(RenderArgs),
     /// Merge a folder of bracketed exposures into one linear HDR image.
     Merge(MergeArgs),
+    /// Run the station daemon: every complete capture dropped into the inbox becomes a
+    /// package (or error.json) in the outbox, exactly once.
+    Watch(WatchArgs),
+    /// Summarise an outbox's journal: counts per state, captures claimed but not finished,
+    /// the last entries.
+    Status(StatusArgs),
+}
+
+/// `swatch watch`.
+#[derive(Debug, Args)]
+pub struct WatchArgs {
+    /// Station configuration (default: config/station.toml when it exists).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Inbox folder (overrides the configuration).
+    #[arg(long)]
+    pub inbox: Option<PathBuf>,
+    /// Outbox folder (overrides the configuration).
+    #[arg(long)]
+    pub outbox: Option<PathBuf>,
+    /// Process what is complete now, wait for it to finish and exit; the exit status is 1
+    /// when a capture of this run failed.
+    #[arg(long)]
+    pub once: bool,
+    /// Captures processed at once (default: the number of cores).
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Settle time: a capture is complete when no file changed for this long.
+    #[arg(long)]
+    pub settle_ms: Option<u64>,
+    /// Rescan the inbox at least this often, file events or not.
+    #[arg(long)]
+    pub poll_interval_ms: Option<u64>,
+    /// Seconds running jobs get to finish on SIGINT/SIGTERM.
+    #[arg(long)]
+    pub grace_s: Option<u64>,
+}
+
+/// `swatch status`.
+#[derive(Debug, Args)]
+pub struct StatusArgs {
+    /// The outbox whose journal.jsonl is summarised.
+    pub outbox: PathBuf,
+    /// How many of the last journal entries to list.
+    #[arg(long, default_value_t = 10)]
+    pub last: usize,
 }
 
 /// `swatch estimate`.
@@ -163,6 +210,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Estimate(a) => run_estimate(a),
         Command::Render(a) => run_render(a),
         Command::Merge(a) => run_merge(a),
+        Command::Watch(a) => run_watch(a),
+        Command::Status(a) => run_status(a),
     }
 }
 
@@ -387,5 +436,48 @@ fn run_merge(a: MergeArgs) -> Result<()> {
     for w in &merged.warnings {
         eprintln!("warning: {w}");
     }
+    Ok(())
+}
+
+fn run_watch(a: WatchArgs) -> Result<()> {
+    use crate::watch::{Overrides, StationConfig};
+    let overrides = Overrides {
+        inbox: a.inbox,
+        outbox: a.outbox,
+        workers: a.workers,
+        settle_ms: a.settle_ms,
+        poll_interval_ms: a.poll_interval_ms,
+        grace_s: a.grace_s,
+    };
+    let cfg = StationConfig::load(a.config.as_deref(), &overrides)?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).map_err(|e| Error::Usage(format!("installing the signal handler: {e}")))?;
+    }
+    // Operator log lines at info level unless RUST_LOG says otherwise.
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let dispatch = tracing::Dispatch::new(tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_writer(std::io::stderr)
+        .finish());
+    let summary = tracing::dispatcher::with_default(&dispatch, || crate::watch::run(&cfg, a.once, stop))?;
+    if a.once && summary.failed > 0 {
+        return Err(Error::Usage(format!(
+            "{} of {} captures failed (see error.json in their outbox folders)",
+            summary.failed,
+            summary.failed + summary.done
+        )));
+    }
+    Ok(())
+}
+
+fn run_status(a: StatusArgs) -> Result<()> {
+    let journal = crate::watch::Journal::new(&a.outbox);
+    if !journal.path().is_file() {
+        return Err(Error::invalid(journal.path(), "no journal here: is this the outbox of a `swatch watch` station?"));
+    }
+    let entries = journal.read()?;
+    print!("{}", crate::watch::journal::summary(&entries, a.last));
     Ok(())
 }

@@ -28,6 +28,7 @@ pub mod synth;
 pub mod estimate;
 pub mod package;
 pub mod process;
+pub mod watch;
 pub mod cli;
 
 pub use error::{Error, Result};

@@ -1,0 +1,163 @@
+//! The station's configuration (`config/station.toml`), read strictly: an unknown key is an
+//! error that names the key and its line. Command-line flags override the file.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::error::{Error, Result};
+use crate::estimate::Speed;
+
+/// The default configuration path, relative to the working directory.
+pub const DEFAULT_CONFIG: &str = "config/station.toml";
+
+/// What is done with a capture folder once its package (or error.json) is written. Inputs
+/// are never modified, moved or deleted (specs/capture-format.md), so the only choice is to
+/// keep it where it is.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnFinished {
+    /// Leave the capture in the inbox untouched (the journal remembers it is done).
+    #[default]
+    Keep,
+}
+
+/// The file as written: every key optional.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StationFile {
+    inbox: Option<PathBuf>,
+    outbox: Option<PathBuf>,
+    workers: Option<usize>,
+    settle_ms: Option<u64>,
+    poll_interval_ms: Option<u64>,
+    grace_s: Option<u64>,
+    on_finished: Option<OnFinished>,
+    speed: Option<Speed>,
+}
+
+/// The resolved station configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StationConfig {
+    /// Folder watched for capture folders.
+    pub inbox: PathBuf,
+    /// Folder receiving packages, error.json files, the journal and the claims.
+    pub outbox: PathBuf,
+    /// Captures processed at once.
+    pub workers: usize,
+    /// A capture is complete when no file in it changed for this long.
+    pub settle_ms: u64,
+    /// The inbox is rescanned at least this often, events or not (network shares).
+    pub poll_interval_ms: u64,
+    /// On SIGINT/SIGTERM, running jobs get this long to finish.
+    pub grace_s: u64,
+    /// What happens to finished captures.
+    pub on_finished: OnFinished,
+    /// Estimator speed setting.
+    pub speed: Speed,
+}
+
+impl Default for StationConfig {
+    fn default() -> Self {
+        Self {
+            inbox: PathBuf::from("inbox"),
+            outbox: PathBuf::from("outbox"),
+            workers: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            settle_ms: 2000,
+            poll_interval_ms: 2000,
+            grace_s: 30,
+            on_finished: OnFinished::Keep,
+            speed: Speed::Default,
+        }
+    }
+}
+
+/// Overrides from the command line.
+#[derive(Clone, Debug, Default)]
+pub struct Overrides {
+    /// `--inbox`.
+    pub inbox: Option<PathBuf>,
+    /// `--outbox`.
+    pub outbox: Option<PathBuf>,
+    /// `--workers`.
+    pub workers: Option<usize>,
+    /// `--settle-ms`.
+    pub settle_ms: Option<u64>,
+    /// `--poll-interval-ms`.
+    pub poll_interval_ms: Option<u64>,
+    /// `--grace-s`.
+    pub grace_s: Option<u64>,
+}
+
+impl StationConfig {
+    /// Parses a configuration file's text (`path` for messages).
+    pub fn parse(text: &str, path: &Path) -> Result<Self> {
+        let file: StationFile = toml::from_str(text).map_err(|e| Error::invalid(path, toml_message(text, &e)))?;
+        let d = Self::default();
+        let c = Self {
+            inbox: file.inbox.unwrap_or(d.inbox),
+            outbox: file.outbox.unwrap_or(d.outbox),
+            workers: file.workers.unwrap_or(d.workers),
+            settle_ms: file.settle_ms.unwrap_or(d.settle_ms),
+            poll_interval_ms: file.poll_interval_ms.unwrap_or(d.poll_interval_ms),
+            grace_s: file.grace_s.unwrap_or(d.grace_s),
+            on_finished: file.on_finished.unwrap_or(d.on_finished),
+            speed: file.speed.unwrap_or(d.speed),
+        };
+        c.validate().map_err(|m| Error::invalid(path, m))?;
+        Ok(c)
+    }
+
+    /// Loads `explicit` (an error when missing), else [`DEFAULT_CONFIG`] when it exists,
+    /// else the defaults; then applies the overrides.
+    pub fn load(explicit: Option<&Path>, overrides: &Overrides) -> Result<Self> {
+        let mut c = match explicit {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, "reading the station configuration", e))?;
+                Self::parse(&text, p)?
+            }
+            None => {
+                let p = Path::new(DEFAULT_CONFIG);
+                match std::fs::read_to_string(p) {
+                    Ok(text) => Self::parse(&text, p)?,
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => Self::default(),
+                    Err(e) => return Err(Error::io(p, "reading the station configuration", e)),
+                }
+            }
+        };
+        if let Some(v) = &overrides.inbox {
+            c.inbox = v.clone();
+        }
+        if let Some(v) = &overrides.outbox {
+            c.outbox = v.clone();
+        }
+        c.workers = overrides.workers.unwrap_or(c.workers);
+        c.settle_ms = overrides.settle_ms.unwrap_or(c.settle_ms);
+        c.poll_interval_ms = overrides.poll_interval_ms.unwrap_or(c.poll_interval_ms);
+        c.grace_s = overrides.grace_s.unwrap_or(c.grace_s);
+        c.validate().map_err(Error::Usage)?;
+        Ok(c)
+    }
+
+    fn validate(&self) -> std::result::Result<(), String> {
+        if self.workers == 0 || self.workers > 256 {
+            return Err(format!("workers must be in 1..=256, got {}", self.workers));
+        }
+        if self.poll_interval_ms == 0 {
+            return Err("poll_interval_ms must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// A toml error as "line N: message".
+fn toml_message(text: &str, e: &toml::de::Error) -> String {
+    let msg = e.message().to_string();
+    match e.span() {
+        Some(span) => {
+            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+            format!("line {line}: {msg}")
+        }
+        None => msg,
+    }
+}
