@@ -11,3 +11,4 @@ mod probe;
 mod process;
 mod render;
 mod mesostructure;
+mod watch;

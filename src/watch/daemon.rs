@@ -277,6 +277,8 @@ fn work(job: &Ready, ctx: &Ctx) -> Outcome {
     match ctx.journal.finished(&job.name, &job.version) {
         Ok(Some(e)) => {
             info!(capture = %job.name, version = %job.version, by_pid = e.pid, "skipped: already journalled {}", e.state);
+            // A claim file re-created after its finisher removed it: removed again, locked.
+            let _ = std::fs::remove_file(&claim_path);
             return Outcome::AlreadyFinished;
         }
         Ok(None) => {}

@@ -1,0 +1,360 @@
+//! `swatch watch` as a real process on real folders: captures arriving in every way a
+//! tethering export or an operator delivers them, kill -9 and restart, two daemons on one
+//! inbox, `--once`, `swatch status`, a strict configuration.
+
+use crate::util::scratch;
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_swatch")
+}
+
+fn sample() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sample_capture")
+}
+
+const INPUTS: [&str; 4] = ["exemplar.exr", "probe.exr", "mask.png", "capture.toml"];
+
+/// A merged-HDR capture (the bundled sample) at `dst`.
+fn put_capture(dst: &Path) {
+    fs::create_dir_all(dst).unwrap();
+    for f in INPUTS {
+        fs::copy(sample().join(f), dst.join(f)).unwrap();
+    }
+}
+
+/// A station folder with inbox/, outbox/ and a fast station.toml.
+struct Station {
+    root: PathBuf,
+    inbox: PathBuf,
+    outbox: PathBuf,
+    config: PathBuf,
+}
+
+fn station(name: &str, workers: usize) -> Station {
+    let root = scratch(&format!("watch_{name}"));
+    let (inbox, outbox) = (root.join("inbox"), root.join("outbox"));
+    fs::create_dir_all(&inbox).unwrap();
+    let config = root.join("station.toml");
+    fs::write(
+        &config,
+        format!(
+            "inbox = {:?}\noutbox = {:?}\nworkers = {workers}\nsettle_ms = 300\npoll_interval_ms = 200\ngrace_s = 30\non_finished = \"keep\"\nspeed = \"fast\"\n",
+            inbox.display().to_string(),
+            outbox.display().to_string()
+        ),
+    )
+    .unwrap();
+    Station { root, inbox, outbox, config }
+}
+
+impl Station {
+    fn spawn(&self, extra: &[&str], log: &str) -> Child {
+        let log = fs::File::create(self.root.join(log)).unwrap();
+        Command::new(bin())
+            .arg("watch")
+            .arg("--config")
+            .arg(&self.config)
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::from(log))
+            .spawn()
+            .expect("start swatch watch")
+    }
+
+    fn once(&self) -> Output {
+        Command::new(bin()).arg("watch").arg("--config").arg(&self.config).arg("--once").output().expect("run swatch watch --once")
+    }
+
+    fn journal(&self) -> Vec<Value> {
+        fs::read_to_string(self.outbox.join("journal.jsonl"))
+            .unwrap_or_default()
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("journal line is JSON"))
+            .collect()
+    }
+
+    /// Journal lines for `capture` in `state`.
+    fn count(&self, capture: &str, state: &str) -> usize {
+        self.journal().iter().filter(|e| e["capture"] == capture && e["state"] == state).count()
+    }
+}
+
+fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !cond() {
+        assert!(t.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(25));
+    }
+}
+
+fn sigterm(child: &Child) {
+    let ok = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status().unwrap().success();
+    assert!(ok, "kill -TERM failed");
+}
+
+fn wait_exit(child: &mut Child, timeout: Duration) -> std::process::ExitStatus {
+    let t = Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if t.elapsed() > timeout {
+            let _ = child.kill();
+            panic!("the daemon did not exit within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(25));
+    }
+}
+
+/// Every file under `dir` with its size, mtime and a content hash.
+fn tree_hash(dir: &Path) -> BTreeMap<String, (u64, u128, u64)> {
+    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<String, (u64, u128, u64)>) {
+        for e in fs::read_dir(dir).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                let bytes = fs::read(&p).unwrap();
+                let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3));
+                let m = fs::metadata(&p).unwrap();
+                let mtime = m.modified().unwrap().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
+                out.insert(p.strip_prefix(root).unwrap().display().to_string(), (m.len(), mtime, h));
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(dir, dir, &mut out);
+    out
+}
+
+/// No staging or set-aside folder in the outbox, no claim left.
+fn outbox_clean(outbox: &Path) {
+    for e in fs::read_dir(outbox).unwrap().flatten() {
+        let n = e.file_name().to_string_lossy().into_owned();
+        assert!(!n.contains(".staging-") && !n.contains(".old-"), "left behind in the outbox: {n}");
+    }
+    let claims: Vec<_> = fs::read_dir(outbox.join(".claims")).map(|d| d.flatten().map(|e| e.file_name()).collect()).unwrap_or_default();
+    assert!(claims.is_empty(), "claims left: {claims:?}");
+}
+
+fn has_package(outbox: &Path, name: &str) -> bool {
+    outbox.join(name).join("material.json").is_file()
+}
+
+fn has_error(outbox: &Path, name: &str) -> bool {
+    outbox.join(name).join("error.json").is_file()
+}
+
+fn typo_capture(dst: &Path) {
+    put_capture(dst);
+    fs::write(dst.join("capture.toml"), "[exemplar]\nroi = \"mask.png\"\n\n[probe]\nkidn = \"equirect\"\n").unwrap();
+}
+
+fn bad_bracket_capture(dst: &Path) {
+    fs::create_dir_all(dst.join("exemplar")).unwrap();
+    // A JPEG cut off after its first bytes, like an interrupted card copy.
+    fs::write(dst.join("exemplar/IMG_0001.jpg"), [0xff, 0xd8, 0xff, 0xe0, 0x00, 0x10, b'J', b'F', b'I', b'F', 0]).unwrap();
+    fs::write(dst.join("exemplar/IMG_0002.jpg"), [0xff, 0xd8, 0xff]).unwrap();
+    for f in ["probe.exr", "mask.png", "capture.toml"] {
+        fs::copy(sample().join(f), dst.join(f)).unwrap();
+    }
+}
+
+#[test]
+fn watch_turns_each_capture_dropped_while_running_into_one_package_or_error() {
+    let st = station("drops", 2);
+    let mut daemon = st.spawn(&[], "daemon.log");
+    std::thread::sleep(Duration::from_millis(300));
+    let pause = || std::thread::sleep(Duration::from_millis(100));
+
+    // capture.toml first, then the images one by one (each gap shorter than the settle time).
+    let a = st.inbox.join("slow_toml_first");
+    fs::create_dir_all(&a).unwrap();
+    for f in ["capture.toml", "exemplar.exr", "probe.exr", "mask.png"] {
+        fs::copy(sample().join(f), a.join(f)).unwrap();
+        pause();
+    }
+    // The images first, capture.toml last.
+    let b = st.inbox.join("slow_toml_last");
+    fs::create_dir_all(&b).unwrap();
+    for f in INPUTS {
+        fs::copy(sample().join(f), b.join(f)).unwrap();
+        pause();
+    }
+    // cp -r of a whole capture, and an mv of one prepared outside the inbox.
+    assert!(Command::new("cp").arg("-r").arg(sample()).arg(st.inbox.join("copied")).status().unwrap().success());
+    let outside = st.root.join("prepared");
+    put_capture(&outside.join("moved"));
+    bad_bracket_capture(&outside.join("bad_bracket"));
+    typo_capture(&outside.join("typo"));
+    for n in ["moved", "bad_bracket", "typo"] {
+        assert!(Command::new("mv").arg(outside.join(n)).arg(st.inbox.join(n)).status().unwrap().success());
+    }
+    let before = tree_hash(&st.inbox);
+
+    let good = ["slow_toml_first", "slow_toml_last", "copied", "moved"];
+    let bad = ["bad_bracket", "typo"];
+    wait_for("every package and error.json", Duration::from_secs(90), || {
+        good.iter().all(|n| st.count(n, "done") == 1) && bad.iter().all(|n| st.count(n, "failed") == 1)
+    });
+    // Nothing is processed a second time while the daemon keeps watching.
+    std::thread::sleep(Duration::from_millis(1200));
+    sigterm(&daemon);
+    let status = wait_exit(&mut daemon, Duration::from_secs(30));
+    let log = fs::read_to_string(st.root.join("daemon.log")).unwrap();
+    assert!(status.success(), "exit {status:?}\n{log}");
+
+    for n in good {
+        assert!(has_package(&st.outbox, n), "{n}: no package\n{log}");
+        assert!(!has_error(&st.outbox, n), "{n}: error.json beside a package");
+        assert_eq!((st.count(n, "claimed"), st.count(n, "done"), st.count(n, "failed")), (1, 1, 0), "{n}\n{log}");
+    }
+    for n in bad {
+        assert!(has_error(&st.outbox, n) && !has_package(&st.outbox, n), "{n}\n{log}");
+        assert_eq!((st.count(n, "claimed"), st.count(n, "done"), st.count(n, "failed")), (1, 0, 1), "{n}");
+    }
+    let typo: Value = serde_json::from_str(&fs::read_to_string(st.outbox.join("typo/error.json")).unwrap()).unwrap();
+    assert!(typo["message"].as_str().unwrap().contains("kidn"), "{typo}");
+    let bracket: Value = serde_json::from_str(&fs::read_to_string(st.outbox.join("bad_bracket/error.json")).unwrap()).unwrap();
+    assert!(bracket["message"].as_str().unwrap().contains("IMG_000"), "{bracket}");
+    assert!(log.contains("capture seen") && log.contains("claimed") && log.contains("done:") && log.contains("failed"), "{log}");
+    outbox_clean(&st.outbox);
+    assert_eq!(tree_hash(&st.inbox), before, "the inbox was modified");
+}
+
+#[test]
+fn watch_killed_mid_job_redoes_it_on_restart_and_leaves_nothing_behind() {
+    let st = station("kill9", 1);
+    for n in ["k1", "k2", "k3"] {
+        put_capture(&st.inbox.join(n));
+    }
+    // A staging folder of a process long gone.
+    fs::create_dir_all(st.outbox.join(".ghost.staging-4000000000")).unwrap();
+    let before = tree_hash(&st.inbox);
+    let mut daemon = st.spawn(&[], "first.log");
+    wait_for("a first claim", Duration::from_secs(30), || st.journal().iter().any(|e| e["state"] == "claimed"));
+    std::thread::sleep(Duration::from_millis(150));
+    daemon.kill().unwrap(); // SIGKILL
+    daemon.wait().unwrap();
+    let unfinished = st.journal().iter().filter(|e| e["state"] == "claimed").count() > st.journal().iter().filter(|e| e["state"] == "done").count();
+
+    let o = st.once();
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{log}");
+    for n in ["k1", "k2", "k3"] {
+        assert!(has_package(&st.outbox, n), "{n}\n{log}");
+        assert_eq!(st.count(n, "done"), 1, "{n}: one done line\n{log}");
+        assert!(st.count(n, "claimed") >= 1);
+    }
+    if unfinished {
+        assert!(st.journal().iter().filter(|e| e["state"] == "claimed").count() == 4, "the killed job is claimed again: {:?}", st.journal());
+    }
+    assert!(!st.outbox.join(".ghost.staging-4000000000").exists(), "stale staging folder kept");
+    outbox_clean(&st.outbox);
+    assert_eq!(tree_hash(&st.inbox), before, "the inbox was modified");
+}
+
+#[test]
+fn two_daemons_on_one_inbox_process_every_capture_once() {
+    let st = station("pair", 1);
+    let names: Vec<String> = (0..6).map(|i| format!("p{i}")).collect();
+    for n in &names {
+        put_capture(&st.inbox.join(n));
+    }
+    let mut a = st.spawn(&["--once"], "a.log");
+    let mut b = st.spawn(&["--once"], "b.log");
+    let (sa, sb) = (wait_exit(&mut a, Duration::from_secs(90)), wait_exit(&mut b, Duration::from_secs(90)));
+    let logs = format!("{}\n{}", fs::read_to_string(st.root.join("a.log")).unwrap(), fs::read_to_string(st.root.join("b.log")).unwrap());
+    assert!(sa.success() && sb.success(), "{logs}");
+    for n in &names {
+        assert!(has_package(&st.outbox, n), "{n}");
+        assert_eq!((st.count(n, "claimed"), st.count(n, "done")), (1, 1), "{n}: processed once\n{logs}");
+    }
+    outbox_clean(&st.outbox);
+}
+
+#[test]
+fn once_drains_exits_and_status_summarises_the_journal() {
+    let st = station("once", 2);
+    put_capture(&st.inbox.join("good1"));
+    put_capture(&st.inbox.join("good2"));
+    typo_capture(&st.inbox.join("typo"));
+    // Not a capture yet: no capture.toml, left alone.
+    fs::create_dir_all(st.inbox.join("arriving")).unwrap();
+    fs::copy(sample().join("probe.exr"), st.inbox.join("arriving/probe.exr")).unwrap();
+
+    let o = st.once();
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "a failed capture makes --once exit 1\n{log}");
+    assert!(log.contains("1 of 3 captures failed"), "{log}");
+    assert!(has_package(&st.outbox, "good1") && has_package(&st.outbox, "good2") && has_error(&st.outbox, "typo"));
+    assert!(!st.outbox.join("arriving").exists());
+    let lines = st.journal().len();
+    assert_eq!(lines, 6, "{:?}", st.journal());
+
+    let s = Command::new(bin()).arg("status").arg(&st.outbox).output().unwrap();
+    let text = String::from_utf8_lossy(&s.stdout).into_owned();
+    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    for want in ["done: 2", "failed: 1", "claimed but not finished: 0", "last 6 entries", "good1", "typo"] {
+        assert!(text.contains(want), "status lacks {want:?}:\n{text}");
+    }
+
+    // Run again: everything is journalled, nothing is redone, nothing failed in this run.
+    let o = st.once();
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("skipped"), "{log}");
+    assert_eq!(st.journal().len(), lines);
+
+    // A capture changed after processing is a new version: processed again, package replaced.
+    let toml = st.inbox.join("good1/capture.toml");
+    let text = fs::read_to_string(&toml).unwrap();
+    std::thread::sleep(Duration::from_millis(20));
+    fs::write(&toml, text + "\n").unwrap();
+    std::thread::sleep(Duration::from_millis(350));
+    let o = st.once();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let versions: Vec<String> =
+        st.journal().iter().filter(|e| e["capture"] == "good1" && e["state"] == "done").map(|e| e["version"].to_string()).collect();
+    assert_eq!(versions.len(), 2, "{versions:?}");
+    assert_ne!(versions[0], versions[1]);
+    assert!(has_package(&st.outbox, "good1"));
+    outbox_clean(&st.outbox);
+}
+
+#[test]
+fn station_config_is_strict_and_names_the_key_and_line() {
+    let st = station("config", 1);
+    let bad = st.root.join("bad.toml");
+    fs::write(&bad, "inbox = \"in\"\noutbox = \"out\"\nsetle_ms = 300\n").unwrap();
+    let o = Command::new(bin()).args(["watch", "--once", "--config"]).arg(&bad).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success());
+    assert!(err.contains("setle_ms") && err.contains("line 3") && err.contains("bad.toml"), "{err}");
+
+    let o = Command::new(bin()).args(["watch", "--once", "--config"]).arg(st.root.join("missing.toml")).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success() && err.contains("missing.toml"), "{err}");
+
+    let wrong = st.root.join("wrong.toml");
+    fs::write(&wrong, "on_finished = \"delete\"\n").unwrap();
+    let o = Command::new(bin()).args(["watch", "--once", "--config"]).arg(&wrong).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success() && err.contains("line 1") && err.contains("delete"), "{err}");
+
+    // No config and no flags: ./inbox and ./outbox of the working directory.
+    let cwd = st.root.join("plain");
+    fs::create_dir_all(&cwd).unwrap();
+    let o = Command::new(bin()).args(["watch", "--once"]).current_dir(&cwd).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(cwd.join("inbox").is_dir() && cwd.join("outbox").is_dir());
+
+    let o = Command::new(bin()).arg("status").arg(&st.root).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("journal.jsonl"));
+}
