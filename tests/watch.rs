@@ -358,3 +358,19 @@ fn station_config_is_strict_and_names_the_key_and_line() {
     let o = Command::new(bin()).arg("status").arg(&st.root).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("journal.jsonl"));
 }
+
+#[test]
+fn sigterm_lets_the_running_job_finish_and_exits_zero() {
+    let st = station("sigterm", 1);
+    put_capture(&st.inbox.join("t1"));
+    let mut daemon = st.spawn(&[], "daemon.log");
+    wait_for("the claim", Duration::from_secs(30), || st.count("t1", "claimed") == 1);
+    sigterm(&daemon);
+    let status = wait_exit(&mut daemon, Duration::from_secs(40));
+    let log = fs::read_to_string(st.root.join("daemon.log")).unwrap();
+    assert!(status.success(), "{status:?}\n{log}");
+    assert!(log.contains("stopping"), "{log}");
+    assert_eq!(st.count("t1", "done"), 1, "{log}");
+    assert!(has_package(&st.outbox, "t1"));
+    outbox_clean(&st.outbox);
+}

@@ -1,0 +1,66 @@
+//! A burst of 50 captures through `swatch watch --once`: wall time and the daemon's peak
+//! resident memory (VmHWM, read from /proc while it runs).
+//!
+//!     cargo bench --bench watch
+//!
+//! The captures are copies of tests/data/sample_capture (merged HDR, 320-ish pixels of
+//! region of interest), processed with speed = "fast" by the number of cores in workers.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn vm_hwm_kib(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()
+}
+
+fn main() {
+    let n: usize = std::env::var("SWATCH_BENCH_CAPTURES").ok().and_then(|v| v.parse().ok()).unwrap_or(50);
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sample_capture");
+    let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("bench-watch");
+    let _ = std::fs::remove_dir_all(&root);
+    let inbox = root.join("inbox");
+    for i in 0..n {
+        let dir = inbox.join(format!("c{i:03}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        for f in ["exemplar.exr", "probe.exr", "mask.png", "capture.toml"] {
+            std::fs::copy(sample.join(f), dir.join(f)).unwrap();
+        }
+    }
+    let config = root.join("station.toml");
+    std::fs::write(
+        &config,
+        format!("inbox = {:?}\noutbox = {:?}\nsettle_ms = 100\npoll_interval_ms = 100\nspeed = \"fast\"\n", inbox.display().to_string(), root.join("outbox").display().to_string()),
+    )
+    .unwrap();
+    // Let the burst settle before the clock starts.
+    std::thread::sleep(Duration::from_millis(150));
+    let t = Instant::now();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_swatch"))
+        .args(["watch", "--once", "--config"])
+        .arg(&config)
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start swatch watch");
+    let mut peak = 0;
+    let status = loop {
+        if let Some(v) = vm_hwm_kib(child.id()) {
+            peak = peak.max(v);
+        }
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let wall = t.elapsed().as_secs_f64();
+    let packages = (0..n).filter(|i| root.join(format!("outbox/c{i:03}/material.json")).is_file()).count();
+    let workers = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    println!(
+        "watch --once: {n} captures, {workers} workers: {wall:.2} s wall ({:.0} ms/capture), {packages} packages, exit {:?}, peak RSS {:.1} MiB (VmHWM)",
+        wall * 1e3 / n as f64,
+        status.code(),
+        peak as f64 / 1024.0
+    );
+    assert!(status.success() && packages == n, "not every capture became a package");
+}
