@@ -374,3 +374,39 @@ fn sigterm_lets_the_running_job_finish_and_exits_zero() {
     assert!(has_package(&st.outbox, "t1"));
     outbox_clean(&st.outbox);
 }
+
+#[test]
+fn a_panicking_job_gets_error_json_and_the_daemon_goes_on() {
+    let st = station("panic", 1);
+    put_capture(&st.inbox.join("boom"));
+    put_capture(&st.inbox.join("fine"));
+    let o = Command::new(bin()).arg("watch").arg("--config").arg(&st.config).arg("--once").env("SWATCH_FAULT_PANIC", "boom").output().unwrap();
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "{log}");
+    let e: Value = serde_json::from_str(&fs::read_to_string(st.outbox.join("boom/error.json")).expect("error.json for the panicked job")).unwrap();
+    assert_eq!(e["stage"], "internal");
+    assert!(e["message"].as_str().unwrap().contains("crashed"), "{e}");
+    assert!(has_package(&st.outbox, "fine"), "{log}");
+    assert_eq!((st.count("boom", "failed"), st.count("fine", "done")), (1, 1));
+    outbox_clean(&st.outbox);
+}
+
+#[test]
+fn sigterm_past_the_grace_period_exits_zero_without_staging_and_restart_redoes_the_job() {
+    let st = station("grace", 1);
+    put_capture(&st.inbox.join("g1"));
+    let mut daemon = st.spawn(&["--grace-s", "0"], "daemon.log");
+    wait_for("the claim", Duration::from_secs(30), || st.count("g1", "claimed") == 1);
+    sigterm(&daemon);
+    let status = wait_exit(&mut daemon, Duration::from_secs(10));
+    let log = fs::read_to_string(st.root.join("daemon.log")).unwrap();
+    assert!(status.success(), "{status:?}\n{log}");
+    for e in fs::read_dir(&st.outbox).unwrap().flatten() {
+        assert!(!e.file_name().to_string_lossy().contains(".staging-"), "staging left: {:?}\n{log}", e.file_name());
+    }
+    let o = st.once();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(st.count("g1", "done"), 1);
+    assert!(has_package(&st.outbox, "g1"));
+    outbox_clean(&st.outbox);
+}

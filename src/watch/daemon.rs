@@ -38,6 +38,9 @@ use crate::error::{Error, Result};
 use crate::estimate::{self, EstimatorSettings};
 use crate::process::{self, ProcessFailure, ProcessSettings};
 
+/// Environment variable naming a capture whose job panics (fault injection for tests).
+pub const FAULT_PANIC_ENV: &str = "SWATCH_FAULT_PANIC";
+
 /// Folder of claims inside the outbox.
 pub const CLAIMS: &str = ".claims";
 
@@ -296,7 +299,13 @@ fn work(job: &Ready, ctx: &Ctx) -> Outcome {
 
     let dest = ctx.outbox.join(&job.name);
     let t = Instant::now();
-    let result = catch_unwind(AssertUnwindSafe(|| process::process_capture(&job.dir, &dest, &ctx.settings)));
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        // Fault injection for the tests: a job that panics must not take the daemon down.
+        if std::env::var_os(FAULT_PANIC_ENV).is_some_and(|v| v == job.name.as_str()) {
+            panic!("fault injected by {FAULT_PANIC_ENV}");
+        }
+        process::process_capture(&job.dir, &dest, &ctx.settings)
+    }));
     let ms = t.elapsed().as_secs_f64() * 1e3;
     let mut entry;
     let outcome = match result {
