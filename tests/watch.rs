@@ -169,7 +169,9 @@ fn bad_bracket_capture(dst: &Path) {
 #[test]
 fn watch_turns_each_capture_dropped_while_running_into_one_package_or_error() {
     let st = station("drops", 2);
-    let mut daemon = st.spawn(&[], "daemon.log");
+    // The flag overrides the file's 300 ms: the 100 ms gaps below stay well inside it on a
+    // loaded machine.
+    let mut daemon = st.spawn(&["--settle-ms", "800"], "daemon.log");
     std::thread::sleep(Duration::from_millis(300));
     let pause = || std::thread::sleep(Duration::from_millis(100));
 
@@ -223,6 +225,7 @@ fn watch_turns_each_capture_dropped_while_running_into_one_package_or_error() {
     assert!(typo["message"].as_str().unwrap().contains("kidn"), "{typo}");
     let bracket: Value = serde_json::from_str(&fs::read_to_string(st.outbox.join("bad_bracket/error.json")).unwrap()).unwrap();
     assert!(bracket["message"].as_str().unwrap().contains("IMG_000"), "{bracket}");
+    assert!(log.contains("settle_ms=800"), "--settle-ms overrides the file\n{log}");
     assert!(log.contains("capture seen") && log.contains("claimed") && log.contains("done:") && log.contains("failed"), "{log}");
     outbox_clean(&st.outbox);
     assert_eq!(tree_hash(&st.inbox), before, "the inbox was modified");
