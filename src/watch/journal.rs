@@ -91,13 +91,21 @@ impl Journal {
     pub fn append(&self, entry: &Entry) -> Result<()> {
         let mut line = serde_json::to_string(entry).map_err(|e| Error::invalid(&self.path, format!("serialising: {e}")))?;
         line.push('\n');
+        let created = !self.path.exists();
         let mut f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&self.path)
             .map_err(|e| Error::io(&self.path, "opening the journal", e))?;
         f.write_all(line.as_bytes()).map_err(|e| Error::io(&self.path, "appending to the journal", e))?;
-        f.sync_data().map_err(|e| Error::io(&self.path, "syncing the journal", e))
+        f.sync_data().map_err(|e| Error::io(&self.path, "syncing the journal", e))?;
+        if created {
+            // The new journal's directory entry is durable too.
+            if let Some(dir) = self.path.parent().filter(|p| !p.as_os_str().is_empty()) {
+                let _ = std::fs::File::open(dir).and_then(|d| d.sync_all());
+            }
+        }
+        Ok(())
     }
 
     /// Every readable line (a torn last line from a crash is skipped); empty when absent.
