@@ -375,4 +375,96 @@ pub fn least_squares(a: &[f64], rows: usize, cols: usize, b: &[f64]) -> Result<V
         return Err(Error::Usage("least-squares solution is not finite".into()));
     }
     Ok(v)
+
+/// OpenCV `PCA` of `samples` (row-major, `samples.len() / dim` rows of `dim` values): the
+/// sample mean (`dim` values) and at most `max_components` principal axes (unit rows of `dim`
+/// values, by decreasing variance). Used to shorten patch descriptors for nearest-neighbour
+/// search; every value must be finite.
+pub fn pca(samples: &[f32], dim: usize, max_components: usize) -> Result<(Vec<f32>, Vec<Vec<f32>>)> {
+    if dim == 0 || samples.is_empty() || samples.len() % dim != 0 || max_components == 0 {
+        return Err(Error::Usage(format!(
+            "PCA needs whole rows of {dim} values and at least one component, got {} values",
+            samples.len()
+        )));
+    }
+    if samples.iter().any(|v| !v.is_finite()) {
+        return Err(Error::Usage("PCA input has a non-finite value".into()));
+    }
+    let rows = samples.len() / dim;
+    let (Ok(r), Ok(c), Ok(k)) = (i32::try_from(rows), i32::try_from(dim), i32::try_from(max_components)) else {
+        return Err(Error::Usage(format!("PCA of {rows}x{dim} samples is too large for OpenCV")));
+    };
+    let data = Mat::new_rows_cols_with_data(r, c, samples).map_err(Error::cv("Mat::new_rows_cols_with_data"))?;
+    let pca = core::PCA::new(&data, &Mat::default(), core::PCA_Flags::DATA_AS_ROW.into(), k)
+        .map_err(Error::cv("PCA"))?;
+    use opencv::core::PCATraitConst as _;
+    let to_f32 = |m: &Mat| -> Result<Mat> {
+        let mut out = Mat::default();
+        m.convert_to(&mut out, core::CV_32F, 1.0, 0.0).map_err(Error::cv("Mat::convert_to"))?;
+        Ok(out)
+    };
+    let mean = to_f32(&pca.mean())?;
+    let vectors = to_f32(&pca.eigenvectors())?;
+    let mean: Vec<f32> = mean.data_typed::<f32>().map_err(Error::cv("Mat::data_typed"))?.to_vec();
+    let flat = vectors.data_typed::<f32>().map_err(Error::cv("Mat::data_typed"))?;
+    if mean.len() != dim || flat.len() % dim != 0 || flat.is_empty() {
+        return Err(Error::Usage(format!("PCA returned {} mean values and {} axis values for dimension {dim}", mean.len(), flat.len())));
+    }
+    Ok((mean, flat.chunks(dim).map(<[f32]>::to_vec).collect()))
+}
+
+/// A fixed 3-channel float image prepared once for many OpenCV `matchTemplate` calls.
+#[derive(Debug)]
+pub struct TemplateMatcher {
+    image: Mat,
+    width: usize,
+    height: usize,
+}
+
+impl TemplateMatcher {
+    /// Wraps `pixels` (row-major, `width x height`, three channels) as a `CV_32FC3` image.
+    pub fn new(pixels: &[[f32; 3]], width: usize, height: usize) -> Result<Self> {
+        if pixels.len() != width * height {
+            return Err(Error::Usage(format!("{} pixels do not fill {width}x{height}", pixels.len())));
+        }
+        let img = RgbImage::from_pixels(width, height, pixels.to_vec());
+        Ok(Self { image: to_mat(&img)?, width, height })
+    }
+
+    /// OpenCV `matchTemplate` with `TM_SQDIFF`: for every placement of the `tw x th` template
+    /// `templ` (top-left at column i, row j) the sum over template pixels and channels of the
+    /// squared difference, each pixel's multiplied by `mask^2` when a mask is given (one
+    /// float per template pixel, OpenCV's `CV_32F` weight mask: `sum ((T - I) M)^2`);
+    /// row-major, `(width - tw + 1) x (height - th + 1)` values.
+    pub fn sqdiff(&self, templ: &[[f32; 3]], tw: usize, th: usize, mask: Option<&[f32]>) -> Result<Vec<f32>> {
+        if tw == 0 || th == 0 || tw > self.width || th > self.height || templ.len() != tw * th {
+            return Err(Error::Usage(format!(
+                "template {tw}x{th} ({} pixels) does not fit the {}x{} image",
+                templ.len(),
+                self.width,
+                self.height
+            )));
+        }
+        let t = to_mat(&RgbImage::from_pixels(tw, th, templ.to_vec()))?;
+        let mut result = Mat::default();
+        match mask {
+            Some(m) => {
+                if m.len() != tw * th {
+                    return Err(Error::Usage(format!("mask of {} bytes for a {tw}x{th} template", m.len())));
+                }
+                let mm = Mat::new_rows_cols_with_data(th as i32, tw as i32, m)
+                    .map_err(Error::cv("Mat::new_rows_cols_with_data"))?;
+                imgproc::match_template(&self.image, &t, &mut result, imgproc::TM_SQDIFF, &mm)
+                    .map_err(Error::cv("matchTemplate"))?;
+            }
+            None => imgproc::match_template_def(&self.image, &t, &mut result, imgproc::TM_SQDIFF)
+                .map_err(Error::cv("matchTemplate"))?,
+        }
+        let data = result.data_typed::<f32>().map_err(Error::cv("Mat::data_typed"))?;
+        let expect = (self.width - tw + 1) * (self.height - th + 1);
+        if data.len() != expect {
+            return Err(Error::Usage(format!("matchTemplate returned {} values, expected {expect}", data.len())));
+        }
+        Ok(data.to_vec())
+    }
 }
