@@ -1,0 +1,182 @@
+//! The larger tileable texture (paper section 4, last step): normals and specular occlusion of
+//! a square torus synthesised from the master tile by non-parametric texture synthesis with
+//! wrap-around neighbourhoods. Every output pixel holds the master pixel whose window best
+//! matches the output's window around it (windows wrap around the output's edges, so the
+//! result tiles seamlessly); the correspondence is optimised PatchMatch-style (initialised
+//! with randomly placed blocks of the master tile, then sweeps of propagation from the
+//! neighbours and random search, in alternating scanline directions), copying the centre value (no blending, so normals are
+//! never averaged). Normals and occlusion are copied together, from one master pixel.
+
+use glam::Vec3;
+
+use crate::error::{Error, Result};
+use crate::synth::SplitMix64;
+
+/// Settings of [`synthesize_tileable`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct TilingSettings {
+    /// Side of the square output, pixels.
+    pub size: usize,
+    /// Side of the (odd) matching window, pixels; shrunk to fit a small master tile.
+    pub window: usize,
+    /// PatchMatch sweeps.
+    pub iterations: usize,
+    /// Seed of the initialisation and random search.
+    pub seed: u64,
+}
+
+impl Default for TilingSettings {
+    fn default() -> Self {
+        Self { size: 256, window: 9, iterations: 6, seed: 1 }
+    }
+}
+
+/// A square tileable texture of unit tangent-space normals and specular occlusion.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TileableTexture {
+    /// Side, pixels.
+    pub size: usize,
+    /// Unit normals, row-major (the master tile's tangent-space convention).
+    pub normals: Vec<Vec3>,
+    /// Specular occlusion in [0, 1], row-major.
+    pub occlusion: Vec<f32>,
+    /// Master-tile pixel `(col, row)` each output pixel was copied from.
+    pub source: Vec<(u32, u32)>,
+}
+
+impl TileableTexture {
+    /// Row-major index of `(x, y)` wrapped onto the torus.
+    pub fn index(&self, x: i64, y: i64) -> usize {
+        let n = self.size as i64;
+        (y.rem_euclid(n) * n + x.rem_euclid(n)) as usize
+    }
+
+    /// Normal at column `x`, row `y`, wrapping.
+    pub fn normal_at(&self, x: i64, y: i64) -> Vec3 {
+        self.normals[self.index(x, y)]
+    }
+
+    /// Occlusion at column `x`, row `y`, wrapping.
+    pub fn occlusion_at(&self, x: i64, y: i64) -> f32 {
+        self.occlusion[self.index(x, y)]
+    }
+}
+
+/// Synthesises a `settings.size`-square tileable texture from the `w x h` master tile's
+/// `normals` and `occlusion` (row-major). Matching features per pixel: `(n.x, n.y, k occ)`,
+/// `k` scaling the occlusion's spread to half the normals'.
+pub fn synthesize_tileable(
+    w: usize,
+    h: usize,
+    normals: &[Vec3],
+    occlusion: &[f32],
+    settings: &TilingSettings,
+) -> Result<TileableTexture> {
+    if w * h != normals.len() || normals.len() != occlusion.len() || w < 4 || h < 4 {
+        return Err(Error::Usage(format!(
+            "tileable synthesis needs a master tile of at least 4x4 with one normal and occlusion per pixel, got {w}x{h}, {} normals, {} occlusion values",
+            normals.len(),
+            occlusion.len()
+        )));
+    }
+    if normals.iter().any(|n| !n.is_finite()) || occlusion.iter().any(|o| !o.is_finite()) {
+        return Err(Error::Usage("tileable synthesis: the master tile has non-finite values".into()));
+    }
+    let r = ((settings.window.max(3) / 2) as i64).min((w.min(h) as i64 - 2) / 2).max(1);
+    let n = settings.size;
+    if n < (2 * r + 1) as usize {
+        return Err(Error::Usage(format!("tileable texture of {n} px is smaller than its window")));
+    }
+    let var = |f: &dyn Fn(usize) -> f32| {
+        let m = (0..w * h).map(|i| f64::from(f(i))).sum::<f64>() / (w * h) as f64;
+        (0..w * h).map(|i| (f64::from(f(i)) - m).powi(2)).sum::<f64>() / (w * h) as f64
+    };
+    let var_n = 0.5 * (var(&|i| normals[i].x) + var(&|i| normals[i].y));
+    let var_o = var(&|i| occlusion[i]);
+    let k = if var_o > 1e-12 { (0.25 * var_n / var_o).sqrt() as f32 } else { 0.0 };
+    let feat: Vec<[f32; 3]> = (0..w * h).map(|i| [normals[i].x, normals[i].y, k * occlusion[i]]).collect();
+
+    let (wi, hi, ni) = (w as i64, h as i64, n as i64);
+    let clamp_q = |x: i64, y: i64| (x.clamp(r, wi - 1 - r), y.clamp(r, hi - 1 - r));
+    let mut rng = SplitMix64(settings.seed);
+    let rand_in = |rng: &mut SplitMix64, lo: i64, hi_excl: i64| lo + (rng.uniform() * (hi_excl - lo) as f64) as i64;
+    // Coherent initialisation: the torus cut into blocks, each a copy of a random master
+    // region (a per-pixel random start converges to flat, low-contrast output); the sweeps
+    // then move the block seams to where they show least.
+    let block = ((wi.min(hi) - 2 * r) / 2).clamp(1, 32);
+    let blocks = (ni + block - 1) / block;
+    let origins: Vec<(i64, i64)> = (0..blocks * blocks)
+        .map(|_| (rand_in(&mut rng, r, wi - r - block + 1), rand_in(&mut rng, r, hi - r - block + 1)))
+        .collect();
+    let mut nnf: Vec<(i64, i64)> = (0..n * n)
+        .map(|p| {
+            let (x, y) = ((p % n) as i64, (p / n) as i64);
+            let o = origins[((y / block) * blocks + x / block) as usize];
+            (o.0 + x % block, o.1 + y % block)
+        })
+        .collect();
+    let mut out: Vec<[f32; 3]> = nnf.iter().map(|&(x, y)| feat[(y * wi + x) as usize]).collect();
+    let wrap = |v: i64| v.rem_euclid(ni);
+
+    let cost = |out: &[[f32; 3]], px: i64, py: i64, qx: i64, qy: i64, bound: f32| -> f32 {
+        let mut c = 0.0f32;
+        for dy in -r..=r {
+            let orow = wrap(py + dy) * ni;
+            let frow = (qy + dy) * wi;
+            for dx in -r..=r {
+                let a = out[(orow + wrap(px + dx)) as usize];
+                let b = feat[(frow + qx + dx) as usize];
+                c += (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
+            }
+            if c > bound {
+                return c;
+            }
+        }
+        c
+    };
+
+    for it in 0..settings.iterations.max(1) {
+        let forward = it % 2 == 0;
+        let step: i64 = if forward { -1 } else { 1 };
+        for k in 0..n * n {
+            let idx = if forward { k } else { n * n - 1 - k };
+            let (px, py) = ((idx % n) as i64, (idx / n) as i64);
+            let mut best = nnf[idx];
+            let mut best_c = cost(&out, px, py, best.0, best.1, f32::INFINITY);
+            // Propagation from the already-visited neighbours (left/up, or right/down).
+            for (ex, ey) in [(step, 0), (0, step)] {
+                let nb = nnf[(wrap(py + ey) * ni + wrap(px + ex)) as usize];
+                let (qx, qy) = (nb.0 - ex, nb.1 - ey);
+                if qx >= r && qy >= r && qx < wi - r && qy < hi - r && (qx, qy) != best {
+                    let c = cost(&out, px, py, qx, qy, best_c);
+                    if c < best_c {
+                        (best, best_c) = ((qx, qy), c);
+                    }
+                }
+            }
+            // Random search, radius halving from the master tile's size.
+            let mut radius = wi.max(hi) / 2;
+            while radius >= 1 {
+                let qx = best.0 + rand_in(&mut rng, -radius, radius + 1);
+                let qy = best.1 + rand_in(&mut rng, -radius, radius + 1);
+                let q = clamp_q(qx, qy);
+                if q != best {
+                    let c = cost(&out, px, py, q.0, q.1, best_c);
+                    if c < best_c {
+                        (best, best_c) = (q, c);
+                    }
+                }
+                radius /= 2;
+            }
+            nnf[idx] = best;
+            out[idx] = feat[(best.1 * wi + best.0) as usize];
+        }
+    }
+    let src = |&(x, y): &(i64, i64)| (y * wi + x) as usize;
+    Ok(TileableTexture {
+        size: n,
+        normals: nnf.iter().map(|q| normals[src(q)]).collect(),
+        occlusion: nnf.iter().map(|q| occlusion[src(q)]).collect(),
+        source: nnf.iter().map(|&(x, y)| (x as u32, y as u32)).collect(),
+    })
+}
