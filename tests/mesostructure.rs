@@ -390,3 +390,390 @@ fn regenerate_shipped_exemplars() {
     let text = format!("{header}{}", toml::to_string(&manifest).unwrap());
     std::fs::write(dir.join(MANIFEST), text).unwrap();
 }
+
+// ---------------------------------------------------------------------------------------------
+// Synthesis (paper section 4): source tile, master tile, larger tileable texture, package files.
+
+mod synthesis {
+    use std::path::Path;
+
+    use glam::Vec3;
+    use swatch::brdf::Brdf;
+    use swatch::image::RgbImage;
+    use swatch::mesostructure::source::{render_flat, render_source_tile, tangent_frame, to_world};
+    use swatch::mesostructure::tiling::{synthesize_tileable, TilingSettings};
+    use swatch::mesostructure::{
+        crop_master_tile, default_calib_dir, load, synthesize, write_mesostructure, MesoExemplar, Mesostructure,
+        Neighbourhood, Search, SynthesisSettings,
+    };
+    use swatch::probe::{load_probe, ProbeLayout};
+    use swatch::render::Integrator;
+
+    use crate::util::scratch;
+
+    /// The bundled probe with its sun behind the photographer's right shoulder (azimuth 165 deg),
+    /// so a front-facing patch shows the highlight.
+    fn integrator() -> Integrator {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sample_capture/probe.exr");
+        let (raw, _) = load_probe(&path, ProbeLayout::Equirect { yaw_deg: 0.0 }).unwrap();
+        let yaw = swatch::probe::yaw_placing_brightest_at(&raw.image, 165.0);
+        Integrator::new(&load_probe(&path, ProbeLayout::Equirect { yaw_deg: yaw }).unwrap().0)
+    }
+
+    /// Leather-like dielectric with a visible highlight.
+    const BRDF: Brdf = Brdf { diffuse_albedo: [0.30, 0.12, 0.08], specular_albedo: 0.05, roughness: 0.08 };
+
+    fn exemplar(name: &str) -> MesoExemplar {
+        load(&default_calib_dir(), name).unwrap()
+    }
+
+    /// The exemplar's texels `[x0, x0 + w) x [y0, y0 + h)` (wrapping) as tangent-space normals and
+    /// occlusion: the ground truth of a flat, front-facing "photo".
+    fn truth(ex: &MesoExemplar, x0: i64, y0: i64, w: usize, h: usize) -> (Vec<Vec3>, Vec<f32>) {
+        let mut n = Vec::with_capacity(w * h);
+        let mut o = Vec::with_capacity(w * h);
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                n.push(ex.normal_at(x0 + x, y0 + y));
+                o.push(ex.occlusion_at(x0 + x, y0 + y));
+            }
+        }
+        (n, o)
+    }
+
+    /// The "photo": that patch rendered under the probe, with shot noise (2000 photons at the
+    /// median pixel, seeded) as a camera adds.
+    fn photo(integ: &Integrator, normals: &[Vec3], occ: &[f32], w: usize, h: usize) -> RgbImage {
+        let mut img = render_flat(integ, &BRDF, w, h, normals, occ).unwrap();
+        let mask = swatch::image::Mask::filled(w, h, true);
+        swatch::synth::add_shot_noise(&mut img, &mask, 2000.0, 7);
+        img
+    }
+
+    /// Relative RMS of the compressed images, as SynthesisQuality::rerender_error defines it.
+    fn rel_rms_log(x: &RgbImage, r: &RgbImage) -> f64 {
+        let mut l: Vec<f32> = r.pixels.iter().map(|&p| swatch::image::luminance(p)).collect();
+        l.sort_by(f32::total_cmp);
+        let s = l[l.len() / 2];
+        let c = |img: &RgbImage| -> Vec<f64> {
+            img.pixels.iter().flatten().map(|&v| f64::from((v.max(0.0) / s).ln_1p())).collect()
+        };
+        let (a, b) = (c(x), c(r));
+        let mut mean = [0.0f64; 3];
+        for (i, v) in b.iter().enumerate() {
+            mean[i % 3] += v / (b.len() / 3) as f64;
+        }
+        let num: f64 = a.iter().zip(&b).map(|(p, q)| (p - q).powi(2)).sum();
+        let den: f64 = b.iter().enumerate().map(|(i, q)| (q - mean[i % 3]).powi(2)).sum();
+        (num / den).sqrt()
+    }
+
+    /// Slopes (n.x / n.z, n.y / n.z) of unit normals.
+    fn slopes(n: &[Vec3]) -> Vec<(f32, f32)> {
+        n.iter().map(|v| (v.x / v.z.max(0.05), v.y / v.z.max(0.05))).collect()
+    }
+
+    fn rms_slope(n: &[Vec3]) -> f32 {
+        (slopes(n).iter().map(|(a, b)| a * a + b * b).sum::<f32>() / n.len() as f32).sqrt()
+    }
+
+    /// Total-variation distance (0 = same, 1 = disjoint) between the 2 x 16-bin histograms of
+    /// the x and y slopes over [-1, 1] (outliers in the end bins), averaged over x and y.
+    fn slope_histogram_distance(a: &[Vec3], b: &[Vec3]) -> f32 {
+        let hist = |n: &[Vec3], axis: usize| -> Vec<f32> {
+            let mut h = vec![0.0f32; 16];
+            for s in slopes(n) {
+                let v = if axis == 0 { s.0 } else { s.1 };
+                let bin = (((v + 1.0) / 2.0 * 16.0).floor() as i64).clamp(0, 15) as usize;
+                h[bin] += 1.0 / n.len() as f32;
+            }
+            h
+        };
+        (0..2).map(|axis| {
+            let (ha, hb) = (hist(a, axis), hist(b, axis));
+            0.5 * ha.iter().zip(&hb).map(|(p, q)| (p - q).abs()).sum::<f32>()
+        }).sum::<f32>() / 2.0
+    }
+
+    fn check_finite(m: &Mesostructure) {
+        for n in m.tile_normals.iter().chain(&m.large.normals) {
+            assert!(n.is_finite() && (n.length() - 1.0).abs() < 1e-3 && n.z > 0.0, "bad normal {n}");
+        }
+        for o in m.tile_occlusion.iter().chain(&m.large.occlusion) {
+            assert!((0.0..=1.0).contains(o), "occlusion {o}");
+        }
+    }
+
+    #[test]
+    fn tangent_frame_is_the_camera_frame_on_a_front_facing_patch() {
+        // N = +z: tangent space is the camera frame (+x right, +y up, +z out).
+        let (t, b, n) = tangent_frame(Vec3::Z);
+        assert!((t - Vec3::X).length() < 1e-6 && (b - Vec3::Y).length() < 1e-6 && n == Vec3::Z);
+        let tilted = Vec3::new(0.3, -0.2, 0.9).normalize();
+        assert!((to_world(tilted, Vec3::Z) - tilted).length() < 1e-6);
+        // Elsewhere on the upper front of a sphere: orthonormal, right-handed, B points up
+        // the image, and the unperturbed tangent normal gives the base normal back.
+        for base in [Vec3::new(0.5, 0.0, 0.866), Vec3::new(-0.3, 0.6, 0.74), Vec3::new(0.2, -0.7, 0.68)] {
+            let base = base.normalize();
+            let (t, b, n) = tangent_frame(base);
+            assert!(t.dot(n).abs() < 1e-6 && b.dot(n).abs() < 1e-6 && t.dot(b).abs() < 1e-6);
+            assert!((t.length() - 1.0).abs() < 1e-5 && (b.length() - 1.0).abs() < 1e-5);
+            assert!(t.cross(b).dot(n) > 0.999, "frame is not right-handed at {base}");
+            // T is the camera +x projected onto the tangent plane (in the plane of X and N).
+            assert!(t.dot(Vec3::X.cross(n)).abs() < 1e-6 && t.x > 0.0 && b.y > 0.0, "T {t} B {b} at {base}");
+            assert!((to_world(Vec3::Z, base) - base).length() < 1e-6);
+            // A bump facing right (+x tangent) tilts the world normal towards T.
+            let w = to_world(Vec3::new(0.4, 0.0, 0.9).normalize(), base);
+            assert!(w.dot(t) > 0.3 && (w.length() - 1.0).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn source_tile_keeps_what_shaded_each_pixel() {
+        let integ = integrator();
+        let ex = exemplar("leather_pebble");
+        let src = render_source_tile(&integ, &BRDF, &ex, 32, 96.0).unwrap();
+        assert_eq!(src.size(), 32);
+        // The highlight of this probe/BRDF sits ~8 deg off the view direction.
+        assert!(src.highlight_tilt_deg < 20.0, "highlight at {} deg", src.highlight_tilt_deg);
+        let (x0, y0) = src.origin;
+        let r = src.sphere_radius_px;
+        for j in 0..32 {
+            for i in 0..32 {
+                let k = j * 32 + i;
+                let (col, row) = (x0 + i, y0 + j);
+                // Exemplar texel = sphere image pixel, wrapping.
+                assert_eq!(src.tangent_normals[k], ex.normal_at(col as i64, row as i64));
+                assert_eq!(src.occlusion[k], ex.occlusion_at(col as i64, row as i64));
+                let x = (col as f32 + 0.5 - r) / r;
+                let y = -(row as f32 + 0.5 - r) / r;
+                let base = Vec3::new(x, y, (1.0 - x * x - y * y).sqrt());
+                assert!(base.z >= swatch::mesostructure::source::MIN_BASE_NZ);
+                assert!((src.world_normals[k] - to_world(src.tangent_normals[k], base)).length() < 1e-5);
+                assert!(src.appearance.pixels[k].iter().all(|v| v.is_finite() && *v >= 0.0));
+            }
+        }
+        // Too big a crop for the sphere is an error, not a panic.
+        assert!(render_source_tile(&integ, &BRDF, &ex, 256, 100.0).is_err());
+    }
+
+    #[test]
+    fn synthesis_rerenders_the_master_tile_and_keeps_its_slopes() {
+        let integ = integrator();
+        let ex = exemplar("leather_pebble");
+        let (w, h) = (128, 128);
+        let (tn, to) = truth(&ex, 400, 300, w, h);
+        let tile = photo(&integ, &tn, &to, w, h);
+        let m = synthesize(&tile, &BRDF, &integ, &ex, &SynthesisSettings::default()).unwrap();
+        check_finite(&m);
+        assert_eq!(m.neighbourhood_px, 15, "leather_pebble (13 px features) is not fine: 15x15");
+        let q = &m.quality;
+        // Baselines: a flat surface, and the synthesised normals shuffled (same distribution,
+        // no structure: what matching the slope statistics alone would give).
+        let mut order: Vec<usize> = (0..w * h).collect();
+        let mut rng = swatch::synth::SplitMix64(3);
+        for i in (1..order.len()).rev() {
+            order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
+        }
+        let shuffled: Vec<Vec3> = order.iter().map(|&i| m.tile_normals[i]).collect();
+        let shuffled_occ: Vec<f32> = order.iter().map(|&i| m.tile_occlusion[i]).collect();
+        let rerender = render_flat(&integ, &BRDF, w, h, &m.tile_normals, &m.tile_occlusion).unwrap();
+        let random = render_flat(&integ, &BRDF, w, h, &shuffled, &shuffled_occ).unwrap();
+        let truth_render = render_flat(&integ, &BRDF, w, h, &tn, &to).unwrap();
+        let e = rel_rms_log(&rerender, &tile);
+        let e_random = rel_rms_log(&random, &tile);
+        let e_noise = rel_rms_log(&truth_render, &tile);
+        let rms_truth = rms_slope(&tn);
+        let rms_synth = rms_slope(&m.tile_normals);
+        let tv = slope_histogram_distance(&tn, &m.tile_normals);
+        eprintln!(
+            "re-render error {e:.3} (reported {:.3}), flat {:.3}, shuffled normals {e_random:.3}, truth + noise {e_noise:.3}; \
+             match error {:.3}; RMS slope truth {rms_truth:.3} synth {rms_synth:.3}; slope histogram TV {tv:.3}; \
+             scale ratio {:.2}; warnings {:?}",
+            q.rerender_error, q.flat_baseline_error, q.match_error, q.scale_ratio, m.warnings
+        );
+        assert!((f64::from(q.rerender_error) - e).abs() < 1e-3, "reported re-render error {} vs {e}", q.rerender_error);
+        // The synthesis explains the photo: well under half the error of a flat surface and of
+        // unstructured normals with the same distribution (both ~1), though above the noise
+        // floor of the true normals (the source sphere cannot hold every 15x15 patch exactly).
+        assert!(e < 0.5 * f64::from(q.flat_baseline_error), "re-render {e} vs flat {}", q.flat_baseline_error);
+        assert!(e < 0.5 * e_random, "re-render {e} vs shuffled {e_random}");
+        // Slope statistics of the truth: RMS slope within 15 %, histograms within TV 0.15.
+        assert!((rms_synth / rms_truth - 1.0).abs() < 0.15, "RMS slope {rms_synth} vs {rms_truth}");
+        assert!(tv < 0.15, "slope histogram distance {tv}");
+        assert!(m.warnings.is_empty(), "matched exemplar warned: {:?}", m.warnings);
+    }
+
+    #[test]
+    fn a_mismatched_exemplar_is_reported() {
+        let integ = integrator();
+        let fine = exemplar("fine_grain");
+        assert_eq!(Neighbourhood::Auto.side(6.57), 3);
+        let (w, h) = (96, 96);
+        let (tn, to) = truth(&fine, 100, 50, w, h);
+        let tile = photo(&integ, &tn, &to, w, h);
+        let settings = SynthesisSettings { large_size: 64, ..SynthesisSettings::default() };
+        let good = synthesize(&tile, &BRDF, &integ, &fine, &settings).unwrap();
+        assert_eq!(good.neighbourhood_px, 3, "fine_grain (6.6 px features) is fine: 3x3");
+        for name in ["cobble", "fabric_crumpled"] {
+            let bad = synthesize(&tile, &BRDF, &integ, &exemplar(name), &settings).unwrap();
+            check_finite(&bad);
+            eprintln!(
+                "{name}: re-render {:.3} (fine_grain {:.3}), scale ratio {:.2} (fine_grain {:.2}); warnings {:?}",
+                bad.quality.rerender_error, good.quality.rerender_error, bad.quality.scale_ratio,
+                good.quality.scale_ratio, bad.warnings
+            );
+            assert!(bad.quality.rerender_error > good.quality.rerender_error);
+            assert!(!bad.warnings.is_empty(), "{name}: no warning for a photo of fine grain");
+            assert!(bad.warnings.iter().any(|w| w.contains(name)), "{:?}", bad.warnings);
+        }
+        assert!(good.warnings.is_empty(), "matched exemplar warned: {:?}", good.warnings);
+    }
+
+    #[test]
+    fn exhaustive_opencv_search_and_patchmatch_agree() {
+        // The exact search (OpenCV matchTemplate at every source position) is the reference the
+        // default PatchMatch-style search is measured against; on a small case both must explain
+        // the photo about equally well.
+        let integ = integrator();
+        let ex = exemplar("leather_pebble");
+        let (w, h) = (24, 24);
+        let (tn, to) = truth(&ex, 200, 20, w, h);
+        let tile = photo(&integ, &tn, &to, w, h);
+        for nb in [Neighbourhood::Px3, Neighbourhood::Px15] {
+            let base = SynthesisSettings { neighbourhood: nb, source_size: 96, large_size: 48, ..SynthesisSettings::default() };
+            let pm = synthesize(&tile, &BRDF, &integ, &ex, &base).unwrap();
+            let exact =
+                synthesize(&tile, &BRDF, &integ, &ex, &SynthesisSettings { search: Search::Exhaustive, ..base }).unwrap();
+            check_finite(&exact);
+            let (a, b) = (pm.quality.rerender_error, exact.quality.rerender_error);
+            eprintln!("{nb:?}: re-render error patchmatch {a:.3}, exhaustive {b:.3}, flat {:.3}", pm.quality.flat_baseline_error);
+            assert!(b < 0.7 * exact.quality.flat_baseline_error, "exhaustive {b}");
+            assert!(a < 1.25 * b + 0.02, "patchmatch {a} vs exhaustive {b}");
+        }
+    }
+
+    #[test]
+    fn bad_master_tiles_are_clear_errors() {
+        let photo = RgbImage::new(100, 80);
+        let err = crop_master_tile(&photo, [90, 10, 20, 20]).unwrap_err().to_string();
+        assert!(err.contains("not inside") && err.contains("100x80"), "{err}");
+        let err = crop_master_tile(&photo, [10, 10, 0, 20]).unwrap_err().to_string();
+        assert!(err.contains("empty"), "{err}");
+        let err = crop_master_tile(&photo, [10, 10, 4, 4]).unwrap_err().to_string();
+        assert!(err.contains("too small"), "{err}");
+        assert!(crop_master_tile(&photo, [u32::MAX, 0, 16, 16]).is_err());
+        assert_eq!(crop_master_tile(&photo, [84, 64, 16, 16]).unwrap().width, 16);
+
+        let integ = integrator();
+        let ex = exemplar("leather_grain");
+        let settings = SynthesisSettings::default();
+        let err = synthesize(&RgbImage::new(4, 4), &BRDF, &integ, &ex, &settings).unwrap_err().to_string();
+        assert!(err.contains("at least"), "{err}");
+        let mut nan = RgbImage::from_pixels(16, 16, vec![[0.2, 0.2, 0.2]; 256]);
+        nan.pixels[37] = [f32::NAN, 0.0, 0.0];
+        let err = synthesize(&nan, &BRDF, &integ, &ex, &settings).unwrap_err().to_string();
+        assert!(err.contains("NaN") && err.contains("(5, 2)"), "{err}");
+        let err = synthesize(&RgbImage::new(16, 16), &BRDF, &integ, &ex, &settings).unwrap_err().to_string();
+        assert!(err.contains("black"), "{err}");
+        let bad_brdf = Brdf { roughness: f32::NAN, ..BRDF };
+        let grey = RgbImage::from_pixels(16, 16, vec![[0.2, 0.2, 0.2]; 256]);
+        assert!(synthesize(&grey, &bad_brdf, &integ, &ex, &settings).is_err());
+    }
+
+    /// Mean |n(p) - n(p + e)| over the pairs that cross the wrap-around edge, over the interior
+    /// pairs, for e = +x and +y: (seam x, interior x, seam y, interior y).
+    fn seam_stats(n: &[Vec3], w: usize, h: usize) -> (f32, f32, f32, f32) {
+        let d = |a: usize, b: usize| (n[a] - n[b]).length();
+        let (mut sx, mut ix, mut sy, mut iy) = (0.0, 0.0, 0.0, 0.0);
+        for y in 0..h {
+            for x in 0..w {
+                let p = y * w + x;
+                let right = y * w + (x + 1) % w;
+                let down = ((y + 1) % h) * w + x;
+                if x == w - 1 { sx += d(p, right) / h as f32 } else { ix += d(p, right) / ((w - 1) * h) as f32 }
+                if y == h - 1 { sy += d(p, down) / w as f32 } else { iy += d(p, down) / ((h - 1) * w) as f32 }
+            }
+        }
+        (sx, ix, sy, iy)
+    }
+
+    #[test]
+    fn larger_texture_tiles_seamlessly_and_is_not_a_repeat() {
+        // A 128x128 crop of a leather map stands in for a synthesised master tile (it does not tile).
+        let ex = exemplar("leather_pebble");
+        let (mw, mh) = (128, 128);
+        let (tn, to) = truth(&ex, 37, 101, mw, mh);
+        let (msx, mix, msy, miy) = seam_stats(&tn, mw, mh);
+        let t = synthesize_tileable(mw, mh, &tn, &to, &TilingSettings::default()).unwrap();
+        let n = t.size;
+        assert_eq!(n, 256);
+        let (sx, ix, sy, iy) = seam_stats(&t.normals, n, n);
+        // Shift of every output pixel's source, modulo the master tile: one class everywhere is a
+        // plain repetition.
+        let mut classes = std::collections::HashMap::new();
+        for (p, &(cx, cy)) in t.source.iter().enumerate() {
+            let (x, y) = ((p % n) as i64, (p / n) as i64);
+            let k = ((i64::from(cx) - x).rem_euclid(mw as i64), (i64::from(cy) - y).rem_euclid(mh as i64));
+            *classes.entry(k).or_insert(0usize) += 1;
+        }
+        let top = *classes.values().max().unwrap() as f32 / (n * n) as f32;
+        let big = classes.values().filter(|&&c| c >= 64).count();
+        eprintln!(
+            "seams/interior: master {:.2} {:.2}, tileable {:.2} {:.2}; largest coherent class {:.3}, {big} classes >= 64 px; \
+             RMS slope {:.3} vs master {:.3}",
+            msx / mix, msy / miy, sx / ix, sy / iy, top, rms_slope(&t.normals), rms_slope(&tn)
+        );
+        // The crop's own wrap seam is much worse than its interior (the statistic can tell);
+        // the synthesised texture's seams look like its interior.
+        assert!(msx / mix > 2.0 && msy / miy > 2.0);
+        assert!((0.67..1.5).contains(&(sx / ix)) && (0.67..1.5).contains(&(sy / iy)), "seams {sx}/{ix}, {sy}/{iy}");
+        assert!(top < 0.5, "one copy offset covers {top} of the texture");
+        assert!(big >= 8, "only {big} coherent pieces");
+        assert!((rms_slope(&t.normals) / rms_slope(&tn) - 1.0).abs() < 0.1);
+        for (p, &(cx, cy)) in t.source.iter().enumerate() {
+            let k = cy as usize * mw + cx as usize;
+            assert_eq!(t.normals[p], tn[k]);
+            assert_eq!(t.occlusion[p], to[k]);
+        }
+        // Bad input is an error.
+        assert!(synthesize_tileable(mw, mh, &tn[1..], &to, &TilingSettings::default()).is_err());
+        assert!(synthesize_tileable(2, 2, &tn[..4], &to[..4], &TilingSettings::default()).is_err());
+    }
+
+    #[test]
+    fn package_files_are_written() {
+        let integ = integrator();
+        let ex = exemplar("leather_grain");
+        let (w, h) = (48, 48);
+        let (tn, to) = truth(&ex, 0, 0, w, h);
+        let tile = photo(&integ, &tn, &to, w, h);
+        let settings = SynthesisSettings { source_size: 128, large_size: 96, ..SynthesisSettings::default() };
+        let m = synthesize(&tile, &BRDF, &integ, &ex, &settings).unwrap();
+        let dir = scratch("meso-package");
+        write_mesostructure(&dir, &m, &BRDF, &integ).unwrap();
+        let normal = swatch::io::read_radiance(&dir.join("normal.exr")).unwrap();
+        assert_eq!((normal.width, normal.height), (96, 96));
+        for (p, n) in normal.pixels.iter().zip(&m.large.normals) {
+            assert!((Vec3::from(*p) - *n).length() < 1e-6);
+        }
+        let png = image::open(dir.join("normal.png")).unwrap().to_rgb8();
+        assert_eq!(png.dimensions(), (96, 96));
+        for (p, n) in png.pixels().zip(&m.large.normals) {
+            for k in 0..3 {
+                let decoded = f32::from(p.0[k]) / 255.0 * 2.0 - 1.0;
+                assert!((decoded - n[k]).abs() <= 1.0 / 255.0 + 1e-6, "png {:?} vs {n}", p.0);
+            }
+        }
+        let occ = swatch::io::read_radiance(&dir.join("specular_occlusion.exr")).unwrap();
+        for (p, o) in occ.pixels.iter().zip(&m.large.occlusion) {
+            assert!(p.iter().all(|v| (v - o).abs() < 1e-6), "{p:?} vs {o}");
+        }
+        let preview = image::open(dir.join("mesostructure_preview.png")).unwrap().to_rgb8();
+        assert_eq!(preview.dimensions().0, swatch::mesostructure::output::PREVIEW_SIZE as u32);
+        assert!(preview.pixels().any(|p| p.0[0] > 100), "preview is black");
+        // A folder that does not exist is an error naming it.
+        let err = write_mesostructure(&dir.join("missing"), &m, &BRDF, &integ).unwrap_err().to_string();
+        assert!(err.contains("missing"), "{err}");
+    }
+}
