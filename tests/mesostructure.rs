@@ -745,7 +745,7 @@ mod synthesis {
     fn package_files_are_written() {
         let integ = integrator();
         let ex = exemplar("leather_grain");
-        let (w, h) = (48, 48);
+        let (w, h) = (56, 40); // not square, so a swapped axis would show
         let (tn, to) = truth(&ex, 0, 0, w, h);
         let tile = photo(&integ, &tn, &to, w, h);
         let settings = SynthesisSettings { source_size: 128, large_size: 96, ..SynthesisSettings::default() };

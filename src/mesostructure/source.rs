@@ -161,7 +161,9 @@ pub fn render_source_tile(
     let x0 = (centre.x - half).round().max(0.0) as usize;
     let y0 = (centre.y - half).round().max(0.0) as usize;
     let plan = integrator.specular_plan(brdf.roughness);
-    let rows: Vec<Vec<([f32; 3], Vec3, Vec3, f32)>> = (0..size)
+    // Per pixel: radiance, world normal, tangent normal, occlusion.
+    type Shaded = ([f32; 3], Vec3, Vec3, f32);
+    let rows: Vec<Vec<Shaded>> = (0..size)
         .into_par_iter()
         .map(|j| {
             (0..size)

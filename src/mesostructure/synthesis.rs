@@ -53,9 +53,13 @@ pub const FINE_SCALE_PX: f32 = 8.0;
 /// Smallest master tile side, pixels.
 pub const MIN_TILE_PX: usize = 8;
 /// Photo/source texture-scale ratio beyond which (or below whose inverse) a warning is given.
+/// Measured: 0.75-1.17 with the photo's own exemplar, 0.58 (cobble) and 0.12 (fabric_crumpled)
+/// for a fine-grain photo.
 pub const SCALE_RATIO_LIMIT: f32 = 1.5;
 /// Re-render error (relative RMS, see [`SynthesisQuality::rerender_error`]) above which the
-/// synthesis is reported as poor.
+/// synthesis is reported as poor. Measured (tests/mesostructure.rs, bundled probe): 0.13-0.27 at
+/// 3x3 and 0.40-0.49 at 15x15 with the photo's own exemplar, 0.89-0.93 with one of a very
+/// different scale, about 1.05 for a flat surface.
 pub const RERENDER_ERROR_LIMIT: f32 = 0.6;
 /// Highlight tilt (degrees from the view direction) above which the source crop is reported
 /// as unlike a front-facing master tile.
@@ -518,6 +522,7 @@ fn window_sigma(side: usize) -> f32 {
     (side as f32 / 4.0).max(1.0)
 }
 
+/// Milliseconds since `t`.
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -579,6 +584,12 @@ pub fn synthesize(
     let t_app = compress(master_tile, s);
     let s_app = compress(&source.appearance, s);
     let var_app = variance3(&s_app);
+    if !(var_app > 1e-12) {
+        return Err(Error::Usage(format!(
+            "mesostructure synthesis: exemplar '{}' rendered with this BRDF under this probe shows no texture to match",
+            exemplar.name
+        )));
+    }
     // Mean of var(n.x) and var(n.y): variance3 of (x, y, x) weighs x twice, so correct it.
     let nx_only: Vec<[f32; 3]> = source.world_normals.iter().map(|n| [n.x, n.x, n.x]).collect();
     let ny_only: Vec<[f32; 3]> = source.world_normals.iter().map(|n| [n.y, n.y, n.y]).collect();
