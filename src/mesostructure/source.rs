@@ -28,7 +28,7 @@ use crate::render::{AnalysisSphere, Integrator};
 pub const MIN_BASE_NZ: f32 = 0.25;
 
 /// Diameter (pixels) of the coarse meso-free sphere used to locate the dominant highlight.
-const LOCATE_DIAMETER: usize = 128;
+const LOCATE_DIAMETER: usize = 64;
 
 /// Camera-frame tangent frame `(T, B, N)` of a surface point with unit normal `n`, planar
 /// projection of the camera +x (see module doc); `T` and `B` are unit and orthogonal to `n`.

@@ -20,8 +20,11 @@
 //! kd-tree), the coherent candidates of its synthesised neighbours (their source shifted back,
 //! as PatchMatch propagation) and a PatchMatch random search around the best. Measured against
 //! the exact [`Search::Exhaustive`] (OpenCV `matchTemplate`, `TM_SQDIFF`, two calls per pixel:
-//! appearance, then masked causal normals) it reaches the same quality at a small fraction of
-//! the time (numbers in `benches/mesostructure.rs`).
+//! appearance, then weight-masked causal normals) it reaches the same quality at a small
+//! fraction of the time. `benches/mesostructure.rs`, 32x32 master tile, 256x256 source, this
+//! 2-core machine: 15x15 re-render error 0.407 vs 0.394 exhaustive, 3x3 0.135 vs 0.136, at
+//! 10-16k vs 47-66 master pixels per second (128x128 at 15x15: about 1-1.6 s against an
+//! extrapolated 4-6 min exhaustive).
 //!
 //! **What is copied.** The camera-frame normal that shaded the source pixel. The master tile
 //! is front-facing, so its tangent space is the camera frame ([`super::source`] convention):
@@ -635,7 +638,9 @@ pub fn synthesize(
     let match_error = if var_t > 0.0 { (app_sum / chosen.len() as f64 / (2.0 * f64::from(var_t))) as f32 } else { 0.0 };
     let rerender = render_flat(integrator, brdf, tw, th, &tile_normals, &tile_occlusion)?;
     let rerender_error = relative_rms(&compress(&rerender, s), &pb.t_app);
-    let flat = render_flat(integrator, brdf, tw, th, &vec![Vec3::Z; tw * th], &vec![1.0; tw * th])?;
+    // A flat surface is one colour: shade it once.
+    let flat_colour = render_flat(integrator, brdf, 1, 1, &[Vec3::Z], &[1.0])?.pixels[0];
+    let flat = RgbImage::from_pixels(tw, th, vec![flat_colour; tw * th]);
     let flat_baseline_error = relative_rms(&compress(&flat, s), &pb.t_app);
     let lum_of = |c: &[[f32; 3]]| -> Vec<f32> { c.iter().map(|&v| luminance(v)).collect() };
     let photo_scale_px = image_scale_px(tw, th, &lum_of(&pb.t_app)).unwrap_or(f32::NAN);
