@@ -2,7 +2,8 @@
 //! patch rendered with a shipped exemplar's normals under the bundled sample probe) matched
 //! against a 256x256 source tile, at 15x15 and 3x3, by the default PatchMatch-style search; the
 //! exact OpenCV `matchTemplate` search beside it on a smaller tile (it is too slow for 128x128);
-//! and the larger 256x256 tileable texture. `cargo bench --bench mesostructure`.
+//! and the larger 256x256 tileable texture. `cargo bench --bench mesostructure [-- FILTER]`;
+//! with `MESO_OUT=DIR` each case's package files go to `DIR/<case number>/`.
 //! Wall-clock on this machine, one run each after the probe is prepared.
 
 use std::path::Path;
@@ -46,7 +47,8 @@ fn main() {
         ("leather_pebble 32 px, 3x3, patchmatch", "leather_pebble", Neighbourhood::Px3, Search::PatchMatch, 32),
         ("leather_pebble 32 px, 3x3, exhaustive", "leather_pebble", Neighbourhood::Px3, Search::Exhaustive, 32),
     ];
-    for (label, name, nb, search, size) in cases {
+    let out = std::env::var_os("MESO_OUT").map(std::path::PathBuf::from);
+    for (case, (label, name, nb, search, size)) in cases.into_iter().enumerate() {
         if filter.as_deref().is_some_and(|f| !label.contains(f)) {
             continue;
         }
@@ -71,6 +73,12 @@ fn main() {
         );
         for w in &m.warnings {
             println!("  warning: {w}");
+        }
+        if let Some(dir) = &out {
+            let dir = dir.join(case.to_string());
+            std::fs::create_dir_all(&dir).expect("output folder");
+            swatch::mesostructure::write_mesostructure(&dir, &m, &brdf, &integ).expect("package files");
+            swatch::io::write_png_srgb(&dir.join("master_tile.png"), &tile, 0.5).expect("master tile");
         }
     }
     println!("columns: stage times (source tile render, master-tile matching, 256x256 tileable texture), \
