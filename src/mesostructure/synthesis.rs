@@ -587,7 +587,7 @@ pub fn synthesize(
     let t_app = compress(master_tile, s);
     let s_app = compress(&source.appearance, s);
     let var_app = variance3(&s_app);
-    if !(var_app > 1e-12) {
+    if var_app.is_nan() || var_app <= 1e-12 {
         return Err(Error::Usage(format!(
             "mesostructure synthesis: exemplar '{}' rendered with this BRDF under this probe shows no texture to match",
             exemplar.name
