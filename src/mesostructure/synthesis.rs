@@ -22,8 +22,8 @@
 //! the exact [`Search::Exhaustive`] (OpenCV `matchTemplate`, `TM_SQDIFF`, two calls per pixel:
 //! appearance, then weight-masked causal normals) it reaches the same quality at a small
 //! fraction of the time. `benches/mesostructure.rs`, 32x32 master tile, 256x256 source, this
-//! 2-core machine: 15x15 re-render error 0.407 vs 0.394 exhaustive, 3x3 0.135 vs 0.136, at
-//! 10-16k vs 47-66 master pixels per second (128x128 at 15x15: about 1-1.6 s against an
+//! 2-core machine: 15x15 re-render error 0.43 vs 0.42 exhaustive, 3x3 0.14 vs 0.14, at
+//! 10-20k vs 46-66 master pixels per second (128x128 at 15x15: about 0.8-1.6 s against an
 //! extrapolated 4-6 min exhaustive).
 //!
 //! **What is copied.** The camera-frame normal that shaded the source pixel. The master tile
@@ -118,7 +118,9 @@ pub struct SynthesisSettings {
     pub sphere_radius_px: f32,
     /// Weight of the causal normals relative to the appearance (1 = equal spread).
     pub normal_weight: f32,
-    /// Nearest PCA neighbours evaluated per pixel by [`Search::PatchMatch`].
+    /// Nearest PCA neighbours evaluated per pixel by [`Search::PatchMatch`]; 0 picks 16 for
+    /// windows wider than 3 px and 48 for 3x3 (measured on a 32x32 tile at 3x3: re-render
+    /// error 0.167 with 16, 0.139 with 48, 0.138 exhaustive; at 15x15 48 gains nothing).
     pub candidates: usize,
     /// Side of the larger tileable texture, pixels; 0 picks twice the master tile's longer side.
     pub large_size: usize,
@@ -134,7 +136,7 @@ impl Default for SynthesisSettings {
             source_size: 256,
             sphere_radius_px: 0.0,
             normal_weight: 1.0,
-            candidates: 16,
+            candidates: 0,
             large_size: 256,
             seed: 1,
         }
@@ -617,7 +619,14 @@ pub fn synthesize(
         s_app,
     };
     let chosen = match settings.search {
-        Search::PatchMatch => search_patchmatch(&mut pb, settings.candidates, settings.seed)?,
+        Search::PatchMatch => {
+            let k = match settings.candidates {
+                0 if side <= 3 => 48,
+                0 => 16,
+                k => k,
+            };
+            search_patchmatch(&mut pb, k, settings.seed)?
+        }
         Search::Exhaustive => search_exhaustive(&mut pb)?,
     };
     let matching_ms = ms(t1);
