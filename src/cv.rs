@@ -375,6 +375,7 @@ pub fn least_squares(a: &[f64], rows: usize, cols: usize, b: &[f64]) -> Result<V
         return Err(Error::Usage("least-squares solution is not finite".into()));
     }
     Ok(v)
+}
 
 /// OpenCV `PCA` of `samples` (row-major, `samples.len() / dim` rows of `dim` values): the
 /// sample mean (`dim` values) and at most `max_components` principal axes (unit rows of `dim`
