@@ -9,7 +9,9 @@
 //! 3. `chart`: ColorChecker found and read, gains applied to exemplar and probe (`chart`);
 //! 4. `denoise`: the exemplar cropped to the region of interest, bilateral filter and halving;
 //! 5. `probe`: equirect as is, mirror ball unwrapped;
-//! 6. `estimate`, `mesostructure` (only with `[mesostructure]`), `write`.
+//! 6. `estimate`, `mesostructure` (only with `[mesostructure]`: master tile, source tile,
+//!    synthesis, tileable texture; `normal.exr`, `normal.png`, `specular_occlusion.exr`,
+//!    `mesostructure_preview.png`), `preview`, then the package.
 //!
 //! The package is written to a staging folder and renamed into place; so is `error.json`.
 
@@ -26,6 +28,7 @@ use crate::estimate::{self, prepare, EstimatorSettings, Frontal};
 use crate::hdr::{self, align::AlignSettings, brackets::BitDepth, MergeSettings, Response};
 use crate::image::{Mask, RgbImage};
 use crate::io;
+use crate::mesostructure::{self, Mesostructure, SynthesisSettings};
 use crate::package::{self, MaterialJson, WhiteBalance};
 use crate::probe::{probe_from_image, ProbeLayout};
 use crate::render::shapes::{render_shape, Shape};
@@ -58,6 +61,10 @@ pub struct ProcessSettings {
     /// is at most this many pixels before denoising; the estimator halves it again. Photos of
     /// many megapixels carry far more pixels than the profile match needs.
     pub max_roi_px: usize,
+    /// Folder of the mesostructure exemplar library (`calib/mesostructure`).
+    pub calib_dir: PathBuf,
+    /// The mesostructure synthesis' settings (used only with `[mesostructure]`).
+    pub synthesis: SynthesisSettings,
 }
 
 impl Default for ProcessSettings {
@@ -69,6 +76,8 @@ impl Default for ProcessSettings {
             response: None,
             chart: ChartSettings::default(),
             max_roi_px: 1024,
+            calib_dir: mesostructure::default_calib_dir(),
+            synthesis: SynthesisSettings::default(),
         }
     }
 }
@@ -347,6 +356,20 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     let gains = outcome.gains();
     let white_balance = WhiteBalance { source: if outcome.reading.is_some() { "chart" } else { "none" }, gains };
     let View { image: mut exemplar_image, clipped: exemplar_clipped, source: exemplar_source, .. } = exemplar;
+    // The master tile of [mesostructure], white-balanced, at the photo's full resolution.
+    let master_tile = match &spec.mesostructure {
+        Some(ms) => {
+            let rect = ms.master_tile;
+            let mut tile = mesostructure::crop_master_tile(&exemplar_image, rect)
+                .map_err(|e| Error::invalid(capture_dir.join("capture.toml"), format!("[mesostructure] {e}")))
+                .stage("mesostructure")?;
+            let r = (rect[0] as usize, rect[1] as usize, rect[2] as usize, rect[3] as usize);
+            let clipped_tile = exemplar_clipped.as_ref().map(|m| crop_mask(m, r));
+            chart::apply_white_balance(&mut tile, gains, clipped_tile.as_ref());
+            Some(tile)
+        }
+        None => None,
+    };
     let crop = roi_crop(&mask);
     let mut photo = exemplar_image.crop(crop.0, crop.1, crop.2, crop.3);
     drop(std::mem::take(&mut exemplar_image.pixels));
@@ -393,11 +416,20 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     let est = estimate::estimate_prepared(&prepared, frontal, &integrator, &settings.estimator).stage("estimate")?;
     timings.insert("estimate".to_string(), ms_since(t));
 
-    if spec.mesostructure.is_some() {
-        warnings.push("[mesostructure] is not synthesised by this version of swatch: the package holds the BRDF only".into());
-    }
+    // 7. Mesostructure, only when the capture asks for it.
+    let meso: Option<Mesostructure> = match (&spec.mesostructure, &master_tile) {
+        (Some(ms), Some(tile)) => {
+            let t = Instant::now();
+            let exemplar = mesostructure::load(&settings.calib_dir, &ms.exemplar).stage("mesostructure")?;
+            let m = mesostructure::synthesize(tile, &est.brdf, &integrator, &exemplar, &settings.synthesis).stage("mesostructure")?;
+            warnings.extend(m.warnings.iter().map(|w| format!("mesostructure: {w}")));
+            timings.insert("mesostructure".to_string(), ms_since(t));
+            Some(m)
+        }
+        _ => None,
+    };
 
-    // 7. Write the package.
+    // 8. Write the package.
     let t = Instant::now();
     let size = prepared.mask.bounding_box().map(|(_, _, _, h)| h).unwrap_or(256).clamp(64, PREVIEW_MAX_PX);
     let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
@@ -419,17 +451,53 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
             }),
         );
         map.insert("estimate_steps_ms".into(), serde_json::to_value(&est.timings_ms).unwrap_or(Value::Null));
+        map.insert("mesostructure".into(), mesostructure_json(meso.as_ref()));
     }
     package::write_package(dest, |dir| {
         package::write_json(dir, "material.json", &value)?;
         package::write_renders(dir, &sphere, &prepared.image, &prepared.mask)?;
         io::write_exr(&dir.join("exemplar_hdr.exr"), &prepared.image)?;
-        io::write_exr(&dir.join("probe_hdr.exr"), &probe.image)
+        io::write_exr(&dir.join("probe_hdr.exr"), &probe.image)?;
+        match &meso {
+            Some(m) => mesostructure::write_mesostructure(dir, m, &est.brdf, &integrator),
+            None => Ok(()),
+        }
     })
     .stage("write")?;
     let mut timings = timings;
     timings.insert("write".to_string(), ms_since(t));
     Ok(ProcessReport { name: name.to_string(), package: dest.to_path_buf(), brdf: est.brdf, white_balance, warnings: all_warnings, timings_ms: timings })
+}
+
+/// The `mesostructure` block of material.json: what was synthesised and how well, or why not.
+fn mesostructure_json(m: Option<&Mesostructure>) -> Value {
+    let Some(m) = m else {
+        return json!({"skipped": "no [mesostructure] in capture.toml: BRDF only, no normal or specular-occlusion maps"});
+    };
+    let q = &m.quality;
+    json!({
+        "exemplar": m.exemplar,
+        "master_tile_px": [m.tile_width, m.tile_height],
+        "texture_px": m.large.size,
+        "neighbourhood_px": m.neighbourhood_px,
+        "search": format!("{:?}", m.search),
+        "quality": {
+            "match_error": q.match_error,
+            "rerender_error": q.rerender_error,
+            "flat_baseline_error": q.flat_baseline_error,
+            "photo_scale_px": q.photo_scale_px,
+            "source_scale_px": q.source_scale_px,
+            "scale_ratio": q.scale_ratio,
+            "exemplar_scale_px": q.exemplar_scale_px,
+            "highlight_tilt_deg": q.highlight_tilt_deg,
+        },
+        "timings_ms": {
+            "source": m.timings.source_ms,
+            "matching": m.timings.matching_ms,
+            "texture": m.timings.large_ms,
+            "quality": m.timings.quality_ms,
+        },
+    })
 }
 
 /// Smallest whole factor that brings `long` pixels to at most `max` (1 when already there).

@@ -346,3 +346,59 @@ fn the_polynomial_response_recovers_the_camera_curve_where_opencv_does_not() {
     assert!(ours < 0.08, "default response {ours} off the true curve");
     assert!(ours * 3.0 < opencv, "default response {ours} not clearly better than OpenCV's {opencv}");
 }
+
+#[test]
+fn mesostructure_is_synthesised_only_when_the_capture_asks_for_it() {
+    let root = scratch("process-meso");
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bracketed_capture");
+    let dir = root.join("inbox/textured");
+    copy_dir(&src, &dir);
+    // Master tile: 64x64 around the highlight (brightest masked pixel of the darkest bracket).
+    let (w, _, codes) = jpeg_codes(&dir.join("exemplar/IMG_0001.jpg"));
+    let mask = io::read_mask(&dir.join("mask.png")).expect("mask");
+    let brightest = (0..mask.inside.len())
+        .filter(|&i| mask.inside[i])
+        .max_by_key(|&i| codes[3 * i] as u32 + codes[3 * i + 1] as u32 + codes[3 * i + 2] as u32)
+        .expect("masked pixels");
+    let (x, y) = ((brightest % w).saturating_sub(32), (brightest / w).saturating_sub(32));
+    let toml = std::fs::read_to_string(dir.join("capture.toml")).expect("toml")
+        + &format!("\n[mesostructure]\nmaster_tile = [{x}, {y}, 64, 64]\nexemplar = \"leather_pebble\"\n");
+    std::fs::write(dir.join("capture.toml"), toml).expect("write toml");
+    let outbox = root.join("outbox");
+    let o = process(&dir, &outbox);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let pkg = outbox.join("textured");
+    for f in ["normal.exr", "normal.png", "specular_occlusion.exr", "mesostructure_preview.png"] {
+        assert!(pkg.join(f).is_file(), "package lacks {f}");
+    }
+    let m = json(&pkg.join("material.json"));
+    let meso = &m["mesostructure"];
+    println!("mesostructure: {meso}");
+    assert_eq!(meso["exemplar"], "leather_pebble");
+    assert!(meso["quality"]["rerender_error"].as_f64().is_some_and(f64::is_finite));
+    assert!(m["timings_ms"]["mesostructure"].as_f64().is_some());
+    // The exemplar photo is a smooth ellipsoid: a pebbled-leather exemplar does not fit it, and
+    // the package must say so rather than pass silently.
+    let warnings = m["diagnostics"]["warnings"].as_array().expect("warnings");
+    assert!(warnings.iter().any(|w| w.as_str().is_some_and(|s| s.starts_with("mesostructure:"))), "no mesostructure warning: {warnings:?}");
+    // Normals in normal.exr are unit length.
+    let n = io::read_radiance(&pkg.join("normal.exr")).expect("normal.exr");
+    assert!(n.pixels.iter().all(|p| ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 1.0).abs() < 1e-3 && p[2] > 0.0));
+
+    // Without [mesostructure]: no maps, and material.json says why.
+    let plain = root.join("inbox/plain");
+    copy_dir(&src, &plain);
+    assert!(process(&plain, &outbox).status.success());
+    let pkg = outbox.join("plain");
+    assert!(!pkg.join("normal.exr").exists() && !pkg.join("specular_occlusion.exr").exists());
+    assert!(json(&pkg.join("material.json"))["mesostructure"]["skipped"].as_str().is_some());
+
+    // An exemplar name not in the library is an error naming it.
+    let bad = root.join("inbox/unknown_exemplar");
+    copy_dir(&dir, &bad);
+    let text = std::fs::read_to_string(bad.join("capture.toml")).expect("toml").replace("leather_pebble", "velvet_dream");
+    std::fs::write(bad.join("capture.toml"), text).expect("toml");
+    assert!(!process(&bad, &outbox).status.success());
+    let e = json(&outbox.join("unknown_exemplar/error.json"));
+    assert!(e["message"].as_str().is_some_and(|s| s.contains("velvet_dream")), "{e}");
+}
