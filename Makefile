@@ -11,11 +11,11 @@ setup:
 build: setup
 	$(CARGO) build --release
 
-# Processes the bundled bracketed capture (JPEG brackets with EXIF, a colour chart) into a
-# material package and says where it is.
+# Runs the station daemon once over the bundled sample inbox (tests/data: a bracketed capture
+# with a colour chart and a merged-HDR one) and says where the packages are.
 demo: build
-	./target/release/swatch process tests/data/bracketed_capture --out out
-	@echo "material package written to out/bracketed_capture/ (material.json, preview.png, sphere.exr, exemplar_hdr.exr, probe_hdr.exr)"
+	./target/release/swatch watch --once --inbox tests/data --outbox out
+	@echo "material packages written to out/bracketed_capture/ and out/sample_capture/ (journal: out/journal.jsonl; summary: ./target/release/swatch status out)"
 
 # The whole test suite (tests that need ../shared skip with a message when it is absent).
 test: setup
@@ -26,6 +26,8 @@ bench: setup
 	$(CARGO) bench --bench estimate
 	$(CARGO) bench --bench hdr
 	$(CARGO) bench --bench process
+	$(CARGO) bench --bench mesostructure
+	$(CARGO) bench --bench watch
 
 clean:
 	$(CARGO) clean
