@@ -220,7 +220,9 @@ pub fn read_chart(
     settings: &ChartSettings,
     path: &Path,
 ) -> Result<ChartOutcome> {
-    let mut best: Option<(f32, [[f32; 2]; 4], Vec<PatchReading>, Fit)> = None;
+    /// The best orientation so far: its error, corners, patches and fit.
+    type Candidate = (f32, [[f32; 2]; 4], Vec<PatchReading>, Fit);
+    let mut best: Option<Candidate> = None;
     for mirrored in [false, true] {
         for start in 0..4 {
             let oriented: [[f32; 2]; 4] = std::array::from_fn(|k| {

@@ -382,7 +382,7 @@ pub fn least_squares(a: &[f64], rows: usize, cols: usize, b: &[f64]) -> Result<V
 /// values, by decreasing variance). Used to shorten patch descriptors for nearest-neighbour
 /// search; every value must be finite.
 pub fn pca(samples: &[f32], dim: usize, max_components: usize) -> Result<(Vec<f32>, Vec<Vec<f32>>)> {
-    if dim == 0 || samples.is_empty() || samples.len() % dim != 0 || max_components == 0 {
+    if dim == 0 || samples.is_empty() || !samples.len().is_multiple_of(dim) || max_components == 0 {
         return Err(Error::Usage(format!(
             "PCA needs whole rows of {dim} values and at least one component, got {} values",
             samples.len()

@@ -464,7 +464,6 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
         }
     })
     .stage("write")?;
-    let mut timings = timings;
     timings.insert("write".to_string(), ms_since(t));
     Ok(ProcessReport { name: name.to_string(), package: dest.to_path_buf(), brdf: est.brdf, white_balance, warnings: all_warnings, timings_ms: timings })
 }

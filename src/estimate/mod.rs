@@ -198,17 +198,17 @@ pub fn estimate_prepared(
     let sphere = AnalysisSphere::new(settings.sphere_diameter.max(8));
     let base_cd = diffuse_basis(integrator, &sphere.normals);
     let (diffuse_init, strategy) = match frontal {
-        Some(f) => (init::from_frontal(&frontal_pixels(&prepared, f), integrator.diffuse(Vec3::Z)), "frontal"),
+        Some(f) => (init::from_frontal(&frontal_pixels(prepared, f), integrator.diffuse(Vec3::Z)), "frontal"),
         None => (init::automatic(&prepared.pixels, &base_cd), "automatic"),
     };
     timings.insert("diffuse".into(), ms_since(t));
 
-    let mut warnings = warnings::photo_warnings(&prepared);
+    let mut warnings = warnings::photo_warnings(prepared);
     warnings.extend(warnings::probe_warnings(integrator));
     let grid = roughness_grid(settings.roughness_grid);
     let t = Instant::now();
     let (fits, highlight) = match settings.method {
-        Method::Robust => robust_search(&prepared, integrator, &sphere, &base_cd, &grid, diffuse_init, settings, &mut timings),
+        Method::Robust => robust_search(prepared, integrator, &sphere, &base_cd, &grid, diffuse_init, settings, &mut timings),
         Method::Paper => {
             let bases: Vec<_> = grid.par_iter().map(|&m| specular_basis(integrator, &sphere.normals, m)).collect();
             timings.insert("render".into(), ms_since(t));
