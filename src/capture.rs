@@ -154,8 +154,8 @@ impl CaptureSpec {
     }
 }
 
-/// toml's message with the line number spelled out.
-fn toml_message(text: &str, e: &toml::de::Error) -> String {
+/// toml's message with the line number spelled out ("line N: message").
+pub(crate) fn toml_message(text: &str, e: &toml::de::Error) -> String {
     let msg = e.message().to_string();
     match e.span() {
         Some(span) => {

@@ -11,16 +11,15 @@
 //! for each kind of bad input.
 
 use std::collections::BTreeMap;
-use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
-use image::ImageEncoder as _;
 use swatch::hdr::align::{align, AlignSettings};
 use swatch::hdr::brackets::{read_bracket_files, read_brackets, BracketSet, Codes, Exposure};
 use swatch::hdr::merge::{debevec_weight, merge, MergeMode, MergeSettings};
 use swatch::hdr::response::{calibrate_debevec, calibrate_debevec_with, CalibrateSettings, Response};
 use swatch::hdr::Bracket;
 use swatch::image::RgbImage;
+use swatch::synth::camera::{self, Camera, Shot};
 use swatch::synth::SplitMix64;
 
 use crate::util::scratch;
@@ -28,37 +27,22 @@ use crate::util::scratch;
 const W: usize = 256;
 const H: usize = 192;
 
-/// Electrons at sensor saturation.
-const FULL_WELL: f64 = 8000.0;
-/// Read noise, electrons rms.
-const READ_NOISE: f64 = 3.0;
+/// The synthetic camera (`swatch::synth::camera`, defaults: 8000 e- full well, 3 e- read
+/// noise, 128 sensor exposure per unit radiance and relative exposure, gamma-1/2.2 tone curve
+/// with toe 0.002 and shoulder 1.5, no cast).
+fn camera() -> Camera {
+    Camera::default()
+}
+
 /// Sensor exposure (fraction of full well) per unit radiance per unit relative exposure.
 const K: f64 = 128.0;
-/// Toe offset and shoulder strength of the tone curve.
-const TOE: f64 = 0.002;
-const SHOULDER: f64 = 1.5;
 
-/// The camera's tone curve: sensor exposure `e` in [0, 1] (1 = saturation) to encoded [0, 1].
 fn tone(e: f64) -> f64 {
-    let g = 1.0 / 2.2;
-    let e = e.clamp(0.0, 1.0);
-    let v0 = ((e + TOE).powf(g) - TOE.powf(g)) / ((1.0 + TOE).powf(g) - TOE.powf(g));
-    v0 * (1.0 + SHOULDER) / (v0 + SHOULDER)
+    camera().tone(e)
 }
 
-/// Inverse of [`tone`].
-fn tone_inverse(v: f64) -> f64 {
-    let g = 1.0 / 2.2;
-    let v0 = SHOULDER * v / (1.0 + SHOULDER - v);
-    (v0 * ((1.0 + TOE).powf(g) - TOE.powf(g)) + TOE.powf(g)).powf(2.2) - TOE
-}
-
-/// The true response of the synthetic camera, in sensor-exposure units (code 0 gets half of
-/// code 1's value so it stays positive).
 fn true_response() -> Response {
-    let mut v: Vec<[f32; 3]> = (0..256).map(|z| [tone_inverse(z as f64 / 255.0).max(0.0) as f32; 3]).collect();
-    v[0] = v[1].map(|x| x / 2.0);
-    Response::from_linear(v, "synthetic camera").expect("valid response")
+    camera().true_response()
 }
 
 /// A scene: linear radiance at pixel position `(x, y)`, `[r, g, b]`.
@@ -104,20 +88,6 @@ fn truth_of(scene: Scene) -> RgbImage {
     RgbImage::from_pixels(W, H, px)
 }
 
-/// One bracket's settings: exposure time as a rational, f-number, ISO.
-#[derive(Clone, Copy, Debug)]
-struct Shot {
-    t: (u32, u32),
-    n: f64,
-    iso: u16,
-}
-
-impl Shot {
-    fn relative(&self) -> f64 {
-        self.t.0 as f64 / self.t.1 as f64 * self.iso as f64 / 100.0 / (self.n * self.n)
-    }
-}
-
 /// Five brackets two stops apart at f/8; the third at ISO 400 and a quarter of the time (the
 /// same relative exposure as 16/4000 s at ISO 100).
 fn default_shots() -> Vec<Shot> {
@@ -139,48 +109,26 @@ fn render_codes(rel: f64, shift: (f64, f64), seed: u64) -> Vec<u8> {
 /// `shift` pixels (the bracket shows at `(x, y)` what the scene has at `(x - dx, y - dy)`).
 fn render_scene(scene: Scene, rel: f64, shift: (f64, f64), seed: u64) -> Vec<u8> {
     let mut rng = SplitMix64(seed);
+    let cam = camera();
     let mut out = Vec::with_capacity(W * H * 3);
     for y in 0..H {
         for x in 0..W {
             let l = scene(x as f64 + 0.5 - shift.0, y as f64 + 0.5 - shift.1);
-            for v in l {
-                let electrons = rng.poisson(v * rel * K * FULL_WELL) + READ_NOISE * rng.normal();
-                let e = electrons / FULL_WELL;
-                out.push((tone(e) * 255.0).round().clamp(0.0, 255.0) as u8);
+            for (c, v) in l.into_iter().enumerate() {
+                out.push(cam.code(v, c, rel, &mut rng));
             }
         }
     }
     out
 }
 
-/// EXIF (TIFF structure) recording `shot`.
 fn exif_for(shot: &Shot) -> Vec<u8> {
-    use exif::{Field, In, Rational, Tag, Value};
-    let n = (shot.n * 10.0).round() as u32;
-    let fields = [
-        Field { tag: Tag::ExposureTime, ifd_num: In::PRIMARY, value: Value::Rational(vec![Rational { num: shot.t.0, denom: shot.t.1 }]) },
-        Field { tag: Tag::FNumber, ifd_num: In::PRIMARY, value: Value::Rational(vec![Rational { num: n, denom: 10 }]) },
-        Field { tag: Tag::PhotographicSensitivity, ifd_num: In::PRIMARY, value: Value::Short(vec![shot.iso]) },
-        Field { tag: Tag::WhiteBalance, ifd_num: In::PRIMARY, value: Value::Short(vec![1]) },
-    ];
-    let mut writer = exif::experimental::Writer::new();
-    for f in &fields {
-        writer.push_field(f);
-    }
-    let mut buf = Cursor::new(Vec::new());
-    writer.write(&mut buf, false).expect("encode EXIF");
-    buf.into_inner()
+    camera::exif_for(shot).expect("encode EXIF")
 }
 
 /// Writes 8-bit RGB `codes` as a quality-90 JPEG, with `exif` when given.
 fn write_jpeg(path: &Path, w: usize, h: usize, codes: &[u8], exif: Option<Vec<u8>>) {
-    let mut bytes = Vec::new();
-    let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 90);
-    if let Some(e) = exif {
-        enc.set_exif_metadata(e).expect("JPEG encoder takes EXIF");
-    }
-    enc.write_image(codes, w as u32, h as u32, image::ExtendedColorType::Rgb8).expect("encode JPEG");
-    std::fs::write(path, bytes).expect("write JPEG");
+    camera::write_jpeg(path, w, h, codes, exif, 90).expect("write JPEG");
 }
 
 /// Renders `shots` of the smooth scene as JPEG brackets with EXIF into `dir`.
@@ -537,13 +485,14 @@ fn sixteen_bit_tiffs_are_linear_and_take_exposures_from_overrides() {
     let rels: Vec<f64> = default_shots().iter().map(Shot::relative).collect();
     let mut overrides = BTreeMap::new();
     let mut rng = SplitMix64(77);
+    let cam = camera();
     for (i, &rel) in rels.iter().enumerate() {
         let name = format!("raw_{i}.tif");
         let mut codes = Vec::with_capacity(W * H * 3);
         for y in 0..H {
             for x in 0..W {
                 for v in radiance(x as f64 + 0.5, y as f64 + 0.5) {
-                    let e = (rng.poisson(v * rel * K * FULL_WELL) + READ_NOISE * rng.normal()) / FULL_WELL;
+                    let e = (rng.poisson(v * rel * K * cam.full_well) + cam.read_noise * rng.normal()) / cam.full_well;
                     codes.push((e * 65535.0).round().clamp(0.0, 65535.0) as u16);
                 }
             }

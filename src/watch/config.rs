@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+use crate::capture::toml_message;
 use crate::error::{Error, Result};
 use crate::estimate::Speed;
 
@@ -150,14 +151,3 @@ impl StationConfig {
     }
 }
 
-/// A toml error as "line N: message".
-fn toml_message(text: &str, e: &toml::de::Error) -> String {
-    let msg = e.message().to_string();
-    match e.span() {
-        Some(span) => {
-            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
-            format!("line {line}: {msg}")
-        }
-        None => msg,
-    }
-}
