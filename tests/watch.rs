@@ -351,6 +351,13 @@ fn station_config_is_strict_and_names_the_key_and_line() {
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(!o.status.success() && err.contains("line 1") && err.contains("delete"), "{err}");
 
+    // A configured camera response that cannot be read stops the station at start-up.
+    let resp = st.root.join("resp.toml");
+    fs::write(&resp, "response = \"calib/no_such_camera.json\"\n").unwrap();
+    let o = Command::new(bin()).args(["watch", "--once", "--config"]).arg(&resp).current_dir(&st.root).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success() && err.contains("no_such_camera.json"), "{err}");
+
     // No config and no flags: ./inbox and ./outbox of the working directory.
     let cwd = st.root.join("plain");
     fs::create_dir_all(&cwd).unwrap();

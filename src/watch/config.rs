@@ -35,6 +35,7 @@ struct StationFile {
     grace_s: Option<u64>,
     on_finished: Option<OnFinished>,
     speed: Option<Speed>,
+    response: Option<PathBuf>,
 }
 
 /// The resolved station configuration.
@@ -56,6 +57,9 @@ pub struct StationConfig {
     pub on_finished: OnFinished,
     /// Estimator speed setting.
     pub speed: Speed,
+    /// Camera response curve (.json or .toml in calib/) for every capture's 8-bit brackets;
+    /// `None` recovers one per capture from its exemplar brackets.
+    pub response: Option<PathBuf>,
 }
 
 impl Default for StationConfig {
@@ -69,6 +73,7 @@ impl Default for StationConfig {
             grace_s: 30,
             on_finished: OnFinished::Keep,
             speed: Speed::Default,
+            response: None,
         }
     }
 }
@@ -104,6 +109,7 @@ impl StationConfig {
             grace_s: file.grace_s.unwrap_or(d.grace_s),
             on_finished: file.on_finished.unwrap_or(d.on_finished),
             speed: file.speed.unwrap_or(d.speed),
+            response: file.response,
         };
         c.validate().map_err(|m| Error::invalid(path, m))?;
         Ok(c)

@@ -80,6 +80,10 @@ struct Ctx {
 /// Runs the daemon until `stop` is set, or with `once` until every capture complete at
 /// startup is processed.
 pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<RunSummary> {
+    if let Some(r) = &cfg.response {
+        // Fail at start-up, not once per capture, when the configured response is unusable.
+        crate::hdr::Response::load(r)?;
+    }
     std::fs::create_dir_all(&cfg.inbox).map_err(|e| Error::io(&cfg.inbox, "creating the inbox", e))?;
     let claims = cfg.outbox.join(CLAIMS);
     std::fs::create_dir_all(&claims).map_err(|e| Error::io(&claims, "creating the outbox", e))?;
@@ -89,6 +93,7 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
         journal.read()?.into_iter().filter(|e| e.is_final()).map(|e| (e.capture, e.version)).collect();
     let settings = ProcessSettings {
         estimator: EstimatorSettings::preset(estimate::Method::Robust, cfg.speed),
+        response: cfg.response.clone(),
         ..ProcessSettings::default()
     };
     let ctx = Arc::new(Ctx { outbox: cfg.outbox.clone(), claims, journal, settings, stop: stop.clone(), host: hostname() });
