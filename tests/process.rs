@@ -381,6 +381,11 @@ fn mesostructure_is_synthesised_only_when_the_capture_asks_for_it() {
     // the package must say so rather than pass silently.
     let warnings = m["diagnostics"]["warnings"].as_array().expect("warnings");
     assert!(warnings.iter().any(|w| w.as_str().is_some_and(|s| s.starts_with("mesostructure:"))), "no mesostructure warning: {warnings:?}");
+    for f in ["normal.exr", "specular_occlusion.exr"] {
+        let path = pkg.join(f);
+        let text = oiiotool(&["--info", "-v", "--stats", path.to_str().expect("utf-8")]);
+        assert_oiiotool_stats(&text, &io::read_radiance(&path).expect("read back"));
+    }
     // Normals in normal.exr are unit length.
     let n = io::read_radiance(&pkg.join("normal.exr")).expect("normal.exr");
     assert!(n.pixels.iter().all(|p| ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 1.0).abs() < 1e-3 && p[2] > 0.0));
@@ -401,4 +406,47 @@ fn mesostructure_is_synthesised_only_when_the_capture_asks_for_it() {
     assert!(!process(&bad, &outbox).status.success());
     let e = json(&outbox.join("unknown_exemplar/error.json"));
     assert!(e["message"].as_str().is_some_and(|s| s.contains("velvet_dream")), "{e}");
+}
+
+#[test]
+fn no_chart_is_a_warning_and_given_corners_skip_detection() {
+    let root = scratch("process-chart");
+    let outbox = root.join("outbox");
+    // A capture without a chart but detection asked for: gains 1, source "none", a warning.
+    let pano = swatch::cv::resize_area(&bundled_panorama(), 128, 64).expect("resize");
+    let mut cap = capture_under(pano);
+    (cap.width, cap.height, cap.exemplar_brackets, cap.probe_brackets, cap.chart) = (320, 200, 3, 4, false);
+    let dir = root.join("inbox/no_chart");
+    write_capture(&dir, &cap).expect("write");
+    let toml = std::fs::read_to_string(dir.join("capture.toml")).expect("toml").replace("detect = false", "detect = true");
+    std::fs::write(dir.join("capture.toml"), toml).expect("toml");
+    let o = process(&dir, &outbox);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = json(&outbox.join("no_chart/material.json"));
+    assert_eq!(m["white_balance"]["source"], "none");
+    assert_eq!(m["white_balance"]["gains"], serde_json::json!([1.0, 1.0, 1.0]));
+    let warnings = m["diagnostics"]["warnings"].to_string();
+    assert!(warnings.contains("no ColorChecker found") && warnings.contains("[chart] corners"), "{warnings}");
+
+    // Corners given (starting at the wrong corner): no detection, the chart's own orientation
+    // is found from its colours, and the photographer is told.
+    cap.chart = true;
+    let dir = root.join("inbox/given_corners");
+    let truth = write_capture(&dir, &cap).expect("write");
+    let c = truth.chart_corners.expect("chart drawn");
+    let rotated = [c[2], c[3], c[0], c[1]];
+    let corners: Vec<String> = rotated.iter().map(|[x, y]| format!("[{x:.1}, {y:.1}]")).collect();
+    let toml = std::fs::read_to_string(dir.join("capture.toml"))
+        .expect("toml")
+        .replace("detect = true", &format!("detect = true\ncorners = [{}]", corners.join(", ")));
+    std::fs::write(dir.join("capture.toml"), toml).expect("toml");
+    let o = process(&dir, &outbox);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = json(&outbox.join("given_corners/material.json"));
+    assert_eq!(m["white_balance"]["source"], "chart");
+    assert_eq!(m["chart"]["source"]["by"], "given");
+    let first = &m["chart"]["corners"][0];
+    assert!((first[0].as_f64().expect("x") as f32 - c[0][0]).abs() < 1.0, "orientation not recovered: {}", m["chart"]["corners"]);
+    assert!(m["diagnostics"]["warnings"].to_string().contains("dark-skin"), "{}", m["diagnostics"]["warnings"]);
+    assert!(m["chart"]["neutral_residual"].as_f64().expect("residual") < 0.08);
 }
