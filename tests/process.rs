@@ -450,3 +450,63 @@ fn no_chart_is_a_warning_and_given_corners_skip_detection() {
     assert!(m["diagnostics"]["warnings"].to_string().contains("dark-skin"), "{}", m["diagnostics"]["warnings"]);
     assert!(m["chart"]["neutral_residual"].as_f64().expect("residual") < 0.08);
 }
+
+// Merged HDR inputs (exemplar.exr in scene radiance) and a chrome-ball probe.exr photographed
+// by forward mapping the panorama (4x4 samples per ball pixel, ball reflectance 0.9): chart
+// found in the merged photo, ball unwrapped per conventions.md, material recovered. Measured:
+// rho_d 0.003, rho_s 0.001, m 29 % (the ball and its unwrapping blur the sun, so the lobe
+// looks broader); bounds 2-10x those, m at 0.4.
+#[test]
+fn merged_inputs_with_a_mirror_ball_probe_are_processed() {
+    use glam::Vec3;
+    let root = scratch("process-mirrorball");
+    let cap = capture_under(bundled_panorama());
+    let scene = swatch::synth::capture::render_scene(&cap).expect("render");
+    let dir = root.join("inbox/chrome_ball");
+    std::fs::create_dir_all(&dir).expect("mkdir");
+    io::write_exr(&dir.join("exemplar.exr"), &scene.radiance).expect("exemplar.exr");
+    io::write_mask_png(&dir.join("mask.png"), &scene.mask).expect("mask");
+    let (probe, _) = swatch::probe::Probe::from_equirect(cap.panorama.clone(), cap.yaw_deg, Path::new("pano")).expect("probe");
+    let (size, r, k, ss) = (400usize, 190.0f32, 0.9f32, 4usize);
+    let c = size as f32 / 2.0;
+    let mut ball = RgbImage::new(size, size);
+    for row in 0..size {
+        for col in 0..size {
+            let mut acc = [0.0f32; 3];
+            for s in 0..ss * ss {
+                let x = (col as f32 + ((s % ss) as f32 + 0.5) / ss as f32 - c) / r;
+                let y = -(row as f32 + ((s / ss) as f32 + 0.5) / ss as f32 - c) / r;
+                if x * x + y * y < 1.0 {
+                    let n = Vec3::new(x, y, (1.0 - x * x - y * y).sqrt());
+                    let d = Vec3::NEG_Z - 2.0 * Vec3::NEG_Z.dot(n) * n;
+                    let l = probe.radiance(d);
+                    (0..3).for_each(|i| acc[i] += k * l[i] / (ss * ss) as f32);
+                }
+            }
+            *ball.get_mut(col, row) = acc;
+        }
+    }
+    io::write_exr(&dir.join("probe.exr"), &ball).expect("probe.exr");
+    std::fs::write(
+        dir.join("capture.toml"),
+        format!("[exemplar]\nroi = \"mask.png\"\n\n[probe]\nkind = \"mirrorball\"\ncircle = [{c}, {c}, {r}]\nball_reflectance = {k}\n"),
+    )
+    .expect("capture.toml");
+    let outbox = root.join("outbox");
+    let o = process(&dir, &outbox);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let pkg = outbox.join("chrome_ball");
+    let m = json(&pkg.join("material.json"));
+    assert_eq!(m["white_balance"]["source"], "chart", "{}", m["diagnostics"]["warnings"]);
+    let pano = io::read_radiance(&pkg.join("probe_hdr.exr")).expect("probe_hdr.exr");
+    assert_eq!((pano.width, pano.height), (512, 256), "probe_hdr.exr is the unwrapped equirect");
+    let truth = SyntheticTruth {
+        brdf: cap.brdf,
+        cast: [1.0; 3],
+        chart_corners: scene.chart_corners,
+        exemplar_exposures: Vec::new(),
+        probe_exposures: Vec::new(),
+    };
+    let e = check_recovered("merged exemplar, mirror-ball probe", &m, &truth);
+    assert!(e[0] < 0.03 && e[1] < 0.015 && e[2] < 0.4, "BRDF not recovered within margins: {e:?}");
+}
