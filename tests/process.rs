@@ -510,3 +510,34 @@ fn merged_inputs_with_a_mirror_ball_probe_are_processed() {
     let e = check_recovered("merged exemplar, mirror-ball probe", &m, &truth);
     assert!(e[0] < 0.03 && e[1] < 0.015 && e[2] < 0.4, "BRDF not recovered within margins: {e:?}");
 }
+
+// The detector's box may start at any corner: a chart photographed upside down (the whole
+// photo turned 180 degrees) is still read in the reference order, dark skin first, and gives
+// the same gains as the upright one.
+#[test]
+fn an_upside_down_chart_is_read_in_reference_order() {
+    use swatch::capture::ChartSpec;
+    use swatch::chart::{find_chart, ChartSettings};
+    let mut cap = capture_under(swatch::cv::resize_area(&bundled_panorama(), 128, 64).expect("resize"));
+    (cap.width, cap.height) = (480, 300);
+    let scene = swatch::synth::capture::render_scene(&cap).expect("render");
+    let (w, h) = (scene.radiance.width, scene.radiance.height);
+    let mut turned = scene.radiance.clone();
+    for (i, p) in turned.pixels.iter_mut().enumerate() {
+        *p = scene.radiance.pixels[w * h - 1 - i];
+    }
+    let spec = ChartSpec { detect: true, corners: None };
+    let settings = ChartSettings::default();
+    let upright = find_chart(&scene.radiance, None, &spec, &settings, Path::new("upright")).expect("chart");
+    let flipped = find_chart(&turned, None, &spec, &settings, Path::new("turned")).expect("chart");
+    let (a, b) = (upright.reading.expect("upright chart found"), flipped.reading.expect("turned chart found"));
+    let dark_skin = scene.chart_corners.expect("drawn")[0];
+    let turned_dark_skin = [w as f32 - dark_skin[0], h as f32 - dark_skin[1]];
+    println!("upright corner 0 {:?} (drawn {dark_skin:?}); turned corner 0 {:?} (expected {turned_dark_skin:?})", a.corners[0], b.corners[0]);
+    for (got, want) in [(a.corners[0], dark_skin), (b.corners[0], turned_dark_skin)] {
+        assert!((got[0] - want[0]).abs() < 6.0 && (got[1] - want[1]).abs() < 6.0, "corner 0 at {got:?}, dark skin at {want:?}");
+    }
+    for c in [0, 2] {
+        assert!((a.gains[c] / b.gains[c] - 1.0).abs() < 0.02, "gains differ: {:?} vs {:?}", a.gains, b.gains);
+    }
+}
