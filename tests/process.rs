@@ -541,3 +541,34 @@ fn an_upside_down_chart_is_read_in_reference_order() {
         assert!((a.gains[c] / b.gains[c] - 1.0).abs() < 0.02, "gains differ: {:?} vs {:?}", a.gains, b.gains);
     }
 }
+
+#[test]
+fn a_frontal_window_is_used_inside_the_roi_and_refused_outside_it() {
+    let root = scratch("process-frontal");
+    let base = root.join("base");
+    small_capture(&base);
+    let mask = io::read_mask(&base.join("mask.png")).expect("mask");
+    let (bx, by, bw, bh) = mask.bounding_box().expect("object");
+    let outbox = root.join("outbox");
+    for (name, window, ok) in [
+        ("frontal_inside", [bx + bw / 2 - 8, by + bh / 2 - 8, 16, 16], true),
+        ("frontal_outside", [mask.width - 20, 2, 16, 16], false),
+    ] {
+        let dir = root.join("inbox").join(name);
+        copy_dir(&base, &dir);
+        let toml = std::fs::read_to_string(dir.join("capture.toml"))
+            .expect("toml")
+            .replace("roi = \"mask.png\"", &format!("roi = \"mask.png\"\nfrontal = {window:?}"));
+        std::fs::write(dir.join("capture.toml"), toml).expect("toml");
+        let o = process(&dir, &outbox);
+        assert_eq!(o.status.success(), ok, "{name}: {}", String::from_utf8_lossy(&o.stderr));
+        if ok {
+            let m = json(&outbox.join(name).join("material.json"));
+            assert_eq!(m["diagnostics"]["diffuse_init_strategy"], "frontal");
+        } else {
+            let e = json(&outbox.join(name).join("error.json"));
+            let msg = e["message"].as_str().expect("message");
+            assert!(msg.contains("capture.toml") && msg.contains("frontal"), "{msg}");
+        }
+    }
+}
