@@ -146,8 +146,9 @@ pub struct ChartReading {
     /// Rms natural-log error of all patches against the reference after white balance and
     /// one overall scale (0 = a perfect ColorChecker).
     pub fit_error: f32,
-    /// Largest chromatic deviation of a used neutral patch after white balance
-    /// (max channel / min channel - 1).
+    /// Largest chromatic deviation of a used neutral patch from its reference colour after
+    /// white balance (max / min over channels of `gain * reading / reference`, minus 1; 0 when
+    /// the gains explain the neutrals exactly).
     pub neutral_residual: f32,
 }
 
@@ -431,7 +432,8 @@ fn fit_gains(patches: &[PatchReading], reference: &Reference, settings: &ChartSe
     let neutral_residual = neutrals
         .iter()
         .map(|&i| {
-            let v: [f32; 3] = std::array::from_fn(|c| patches[i].median[c] * gains[c]);
+            let r = reference.patches[i].linear();
+            let v: [f32; 3] = std::array::from_fn(|c| patches[i].median[c] * gains[c] / r[c].max(1e-6));
             let (lo, hi) = (v.iter().cloned().fold(f32::MAX, f32::min), v.iter().cloned().fold(0.0, f32::max));
             hi / lo.max(1e-12) - 1.0
         })

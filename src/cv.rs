@@ -341,6 +341,11 @@ pub fn detect_colorchecker(rgb: &[u8], width: usize, height: usize) -> Result<Op
 /// The 3x3 homography (row-major, OpenCV `getPerspectiveTransform`) mapping the four `from`
 /// points onto the four `to` points (no three collinear).
 pub fn perspective_transform(from: [[f32; 2]; 4], to: [[f32; 2]; 4]) -> Result<[[f64; 3]; 3]> {
+    for q in [from, to] {
+        if has_collinear_triple(q) {
+            return Err(Error::Usage(format!("the quadrilateral {q:?} is degenerate (three corners in a line)")));
+        }
+    }
     let pts = |q: [[f32; 2]; 4]| q.map(|[x, y]| core::Point2f::new(x, y));
     let m = imgproc::get_perspective_transform_slice(pts(from), pts(to), core::DECOMP_LU)
         .map_err(Error::cv("getPerspectiveTransform"))?;
@@ -354,6 +359,16 @@ pub fn perspective_transform(from: [[f32; 2]; 4], to: [[f32; 2]; 4]) -> Result<[
         return Err(Error::Usage(format!("the quadrilateral {to:?} is degenerate (three corners in a line?)")));
     }
     Ok(h)
+}
+
+/// Whether three of the four points are (nearly) collinear: a triangle area below 1e-6 of the
+/// squared extent of the points.
+fn has_collinear_triple(q: [[f32; 2]; 4]) -> bool {
+    let q = q.map(|p| p.map(f64::from));
+    let extent = q.iter().flat_map(|a| q.iter().map(move |b| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2))).fold(0.0, f64::max);
+    let area2 = |a: [f64; 2], b: [f64; 2], c: [f64; 2]| ((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])).abs();
+    !(extent > 0.0)
+        || [(0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)].iter().any(|&(i, j, k)| area2(q[i], q[j], q[k]) <= 1e-6 * extent)
 }
 
 /// Least-squares solution `x` of the dense system `A x = b` (`a` row-major, `rows x cols`,

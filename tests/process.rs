@@ -572,3 +572,53 @@ fn a_frontal_window_is_used_inside_the_roi_and_refused_outside_it() {
         }
     }
 }
+
+// Closed form: under a uniform grey sky every front-facing patch has radiance albedo * L, so
+// a cast c applied to the photo must come back as gains c_g / c (green 1), and the chart
+// (all 24 patches) must fit the reference almost exactly.
+#[test]
+fn chart_gains_undo_a_known_cast_exactly_under_a_uniform_sky() {
+    use swatch::chart::{read_chart, ChartSettings, CornerSource};
+    let sky = RgbImage::from_pixels(128, 64, vec![[2.0; 3]; 128 * 64]);
+    let mut cap = SyntheticCapture::new(truth_brdf(), sky, 0.0);
+    (cap.width, cap.height) = (480, 300);
+    let scene = swatch::synth::capture::render_scene(&cap).expect("render");
+    let cast = [1.3f32, 1.0, 0.7];
+    let mut photo = scene.radiance.clone();
+    photo.pixels.iter_mut().for_each(|p| (0..3).for_each(|c| p[c] *= cast[c]));
+    let corners = scene.chart_corners.expect("drawn");
+    let reference = Reference::classic().expect("reference");
+    let out = read_chart(&photo, None, corners, CornerSource::Given, &reference, &ChartSettings::default(), Path::new("sky"))
+        .expect("read");
+    let r = out.reading.expect("chart read");
+    println!("gains {:?}, fit error {:.4}, neutral residual {:.4}", r.gains, r.fit_error, r.neutral_residual);
+    for c in 0..3 {
+        let want = cast[1] / cast[c];
+        assert!((r.gains[c] / want - 1.0).abs() < 0.005, "gain {c}: {} vs {want}", r.gains[c]);
+    }
+    assert!(r.fit_error < 0.02 && r.neutral_residual < 0.005, "fit {} residual {}", r.fit_error, r.neutral_residual);
+}
+
+#[test]
+fn the_perspective_transform_maps_corners_exactly() {
+    let from = [[0.0f32, 0.0], [16.75, 0.0], [16.75, 11.25], [0.0, 11.25]];
+    let to = [[100.0f32, 50.0], [300.0, 60.0], [290.0, 200.0], [110.0, 190.0]];
+    let h = swatch::cv::perspective_transform(from, to).expect("homography");
+    let map = |[x, y]: [f32; 2]| {
+        let (x, y) = (f64::from(x), f64::from(y));
+        let w = h[2][0] * x + h[2][1] * y + h[2][2];
+        [(h[0][0] * x + h[0][1] * y + h[0][2]) / w, (h[1][0] * x + h[1][1] * y + h[1][2]) / w]
+    };
+    for (f, t) in from.iter().zip(&to) {
+        let p = map(*f);
+        assert!((p[0] - f64::from(t[0])).abs() < 1e-6 && (p[1] - f64::from(t[1])).abs() < 1e-6, "{f:?} -> {p:?}, want {t:?}");
+    }
+    // A projective map keeps straight lines straight: the image of the box centre is where the
+    // image diagonals cross.
+    let c = map([16.75 / 2.0, 11.25 / 2.0]);
+    let cross = |a: [f32; 2], b: [f32; 2], p: [f64; 2]| {
+        (f64::from(b[0] - a[0])) * (p[1] - f64::from(a[1])) - (f64::from(b[1] - a[1])) * (p[0] - f64::from(a[0]))
+    };
+    assert!(cross(to[0], to[2], c).abs() < 1e-6 * 200.0 * 150.0 && cross(to[1], to[3], c).abs() < 1e-6 * 200.0 * 150.0);
+    assert!(swatch::cv::perspective_transform(from, [[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [3.0, 3.0]]).is_err(), "collinear corners must be refused");
+}
