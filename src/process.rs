@@ -325,12 +325,14 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     let response = calib_response.as_ref().or(recovered.as_ref());
     let probe_view = match &probe_input {
         ViewInput::Brackets(d) => {
-            if response.is_none() && matches!(exemplar_input, ViewInput::Merged(_)) {
+            let (view, own) = merge_view(d, &spec, response, settings, &mut timings, "probe").stage("merge")?;
+            if own.is_some() {
+                // The exemplar gave no 8-bit response (merged file or 16-bit brackets).
                 warnings.push(
-                    "the exemplar was merged elsewhere but the probe is bracketed: the probe's response was recovered from its own brackets, so the two may not share units (albedos then scale); give a calib/ response".into(),
+                    "the probe's camera response was recovered from its own brackets (the exemplar has none to share): exemplar and probe may not be in the same units, which scales the albedos; give a calib/ response with --response".into(),
                 );
             }
-            merge_view(d, &spec, response, settings, &mut timings, "probe").stage("merge")?.0
+            view
         }
         ViewInput::Merged(p) => read_merged(p).stage("read")?,
     };

@@ -622,3 +622,21 @@ fn the_perspective_transform_maps_corners_exactly() {
     assert!(cross(to[0], to[2], c).abs() < 1e-6 * 200.0 * 150.0 && cross(to[1], to[3], c).abs() < 1e-6 * 200.0 * 150.0);
     assert!(swatch::cv::perspective_transform(from, [[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [3.0, 3.0]]).is_err(), "collinear corners must be refused");
 }
+
+#[test]
+fn a_probe_that_cannot_share_the_exemplars_response_is_flagged() {
+    let root = scratch("process-units");
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bracketed_capture");
+    let dir = root.join("inbox/merged_exemplar_bracketed_probe");
+    copy_dir(&src, &dir);
+    // Replace the exemplar brackets by a merged exemplar.exr (as if merged elsewhere).
+    std::fs::remove_dir_all(dir.join("exemplar")).expect("rm");
+    let scene = swatch::synth::capture::render_scene(&capture_under(bundled_panorama())).expect("render");
+    io::write_exr(&dir.join("exemplar.exr"), &scene.radiance).expect("exemplar.exr");
+    let outbox = root.join("outbox");
+    let o = process(&dir, &outbox);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = json(&outbox.join("merged_exemplar_bracketed_probe/material.json"));
+    let w = m["diagnostics"]["warnings"].to_string();
+    assert!(w.contains("may not be in the same units") && w.contains("--response"), "{w}");
+}
