@@ -377,7 +377,6 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     drop(std::mem::take(&mut exemplar_image.pixels));
     let clipped_crop = exemplar_clipped.as_ref().map(|m| crop_mask(m, crop));
     chart::apply_white_balance(&mut photo, gains, clipped_crop.as_ref());
-    drop(clipped_crop);
     let View { image: mut probe_image, clipped: probe_clipped, source: probe_source, .. } = probe_view;
     chart::apply_white_balance(&mut probe_image, gains, probe_clipped.as_ref());
     timings.insert("chart".to_string(), ms_since(t));
@@ -385,6 +384,18 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     // 4. Denoise and downsample (paper section 3.1) on the region of interest.
     let t = Instant::now();
     let mut roi = crop_mask(&mask, crop);
+    // Pixels clipped in every bracket carry no radiance (their value is a lower bound): they
+    // are left out of the region of interest rather than fitted.
+    if let Some(clipped) = &clipped_crop {
+        let lost = roi.inside.iter().zip(&clipped.inside).filter(|(&r, &c)| r && c).count();
+        if lost > 0 {
+            roi.inside.iter_mut().zip(&clipped.inside).for_each(|(r, &c)| *r = *r && !c);
+            warnings.push(format!(
+                "{lost} pixels of the region of interest are clipped in every exemplar bracket (no radiance recovered) and were left out of the estimate; add a shorter exposure to keep the highlight"
+            ));
+        }
+    }
+    drop(clipped_crop);
     let shrink = shrink_factor(crop.2.max(crop.3), settings.max_roi_px);
     if shrink > 1 {
         photo = shrink_image(&photo, shrink).stage("denoise")?;

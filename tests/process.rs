@@ -640,3 +640,27 @@ fn a_probe_that_cannot_share_the_exemplars_response_is_flagged() {
     let w = m["diagnostics"]["warnings"].to_string();
     assert!(w.contains("may not be in the same units") && w.contains("--response"), "{w}");
 }
+
+// A highlight clipped in every exemplar bracket (the darkest bracket gives the brightest pixel
+// twice full scale; 1912 pixels of the region): those pixels carry no radiance and are left out
+// of the estimate with a warning (pitfalls note), instead of being fitted as if their lower
+// bounds were radiance. Measured: rho_d 0.0185, rho_s 0.0037, m 54 % off when left out; fitting
+// the lower bounds gave rho_d 0.0228, rho_s 0.0053, m 26 %. Neither is good, the warning says
+// to reshoot; the bounds are the measurement with room.
+#[test]
+fn a_highlight_clipped_in_every_bracket_is_left_out_and_reported() {
+    let root = scratch("process-clipped");
+    let mut cap = capture_under(bundled_panorama());
+    cap.exemplar_headroom = 2.0;
+    let dir = root.join("inbox/blown_highlight");
+    let truth = write_capture(&dir, &cap).expect("write");
+    let outbox = root.join("outbox");
+    let o = process(&dir, &outbox);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = json(&outbox.join("blown_highlight/material.json"));
+    let w = m["diagnostics"]["warnings"].to_string();
+    println!("warnings: {w}");
+    assert!(w.contains("left out of the estimate"), "{w}");
+    let e = check_recovered("highlight clipped in every bracket", &m, &truth);
+    assert!(e[0] < 0.03 && e[1] < 0.01 && e[2] < 0.8, "BRDF too far off: {e:?}");
+}

@@ -50,7 +50,10 @@ pub struct SyntheticCapture {
     pub yaw_deg: f32,
     /// The camera (its `cast` is the colour cast the chart must undo).
     pub camera: Camera,
-    /// Number of exemplar brackets (two stops apart, the darkest keeps the object unclipped).
+    /// Fraction of full scale the darkest exemplar bracket gives the brightest pixel (below 1:
+    /// nothing is clipped in every bracket; above 1 the brightest pixels are).
+    pub exemplar_headroom: f64,
+    /// Number of exemplar brackets (two stops apart, the darkest at `exemplar_headroom`).
     pub exemplar_brackets: usize,
     /// Number of probe brackets (three stops apart, the darkest keeps the probe unclipped).
     pub probe_brackets: usize,
@@ -73,6 +76,7 @@ impl SyntheticCapture {
             panorama,
             yaw_deg,
             camera: Camera { cast: [1.3, 1.0, 0.7], ..Camera::default() },
+            exemplar_headroom: 0.8,
             exemplar_brackets: 5,
             probe_brackets: 6,
             chart: true,
@@ -217,15 +221,15 @@ fn upsample_mask(mask: &Mask, k: usize, w: usize, h: usize) -> Mask {
     out
 }
 
-/// Shots `stops` apart whose darkest puts the brightest (cast) channel of `scene` at 80 % of
-/// full scale.
-fn shots_for(camera: &Camera, scene: &RgbImage, count: usize, stops: f64) -> Vec<Shot> {
+/// Shots `stops` apart whose darkest puts the brightest (cast) channel of `scene` at
+/// `headroom` of full scale.
+fn shots_for(camera: &Camera, scene: &RgbImage, count: usize, stops: f64, headroom: f64) -> Vec<Shot> {
     let peak = scene
         .pixels
         .iter()
         .map(|p| (0..3).map(|c| f64::from(p[c]) * camera.cast[c]).fold(0.0, f64::max))
         .fold(1e-9, f64::max);
-    Shot::series(0.8 / (peak * camera.sensitivity), stops, count)
+    Shot::series(headroom / (peak * camera.sensitivity), stops, count)
 }
 
 /// Writes the capture folder `dir` (created; an existing one is replaced) and returns its
@@ -234,9 +238,9 @@ pub fn write_capture(dir: &Path, cap: &SyntheticCapture) -> Result<SyntheticTrut
     let _ = std::fs::remove_dir_all(dir);
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, "creating the capture folder", e))?;
     let scene = render_scene(cap)?;
-    let ex_shots = shots_for(&cap.camera, &scene.radiance, cap.exemplar_brackets, 2.0);
+    let ex_shots = shots_for(&cap.camera, &scene.radiance, cap.exemplar_brackets, 2.0, cap.exemplar_headroom);
     cap.camera.write_brackets(&dir.join("exemplar"), &scene.radiance, &ex_shots, cap.seed)?;
-    let pr_shots = shots_for(&cap.camera, &cap.panorama, cap.probe_brackets, 3.0);
+    let pr_shots = shots_for(&cap.camera, &cap.panorama, cap.probe_brackets, 3.0, 0.8);
     cap.camera.write_brackets(&dir.join("probe"), &cap.panorama, &pr_shots, cap.seed.wrapping_add(1000))?;
     io::write_mask_png(&dir.join("mask.png"), &scene.mask)?;
     let truth = SyntheticTruth {
