@@ -18,14 +18,7 @@ use swatch::render::Integrator;
 
 /// The exemplar's texels `[x0, x0 + w) x [y0, y0 + h)` rendered as a flat front-facing patch.
 fn photo(integ: &Integrator, brdf: &Brdf, ex: &MesoExemplar, x0: i64, y0: i64, w: usize, h: usize) -> RgbImage {
-    let mut n = Vec::with_capacity(w * h);
-    let mut o = Vec::with_capacity(w * h);
-    for y in 0..h as i64 {
-        for x in 0..w as i64 {
-            n.push(ex.normal_at(x0 + x, y0 + y));
-            o.push(ex.occlusion_at(x0 + x, y0 + y));
-        }
-    }
+    let (n, o) = ex.window(x0, y0, w, h);
     render_flat(integ, brdf, w, h, &n, &o).expect("render")
 }
 

@@ -427,20 +427,6 @@ mod synthesis {
         load(&default_calib_dir(), name).unwrap()
     }
 
-    /// The exemplar's texels `[x0, x0 + w) x [y0, y0 + h)` (wrapping) as tangent-space normals and
-    /// occlusion: the ground truth of a flat, front-facing "photo".
-    fn truth(ex: &MesoExemplar, x0: i64, y0: i64, w: usize, h: usize) -> (Vec<Vec3>, Vec<f32>) {
-        let mut n = Vec::with_capacity(w * h);
-        let mut o = Vec::with_capacity(w * h);
-        for y in 0..h as i64 {
-            for x in 0..w as i64 {
-                n.push(ex.normal_at(x0 + x, y0 + y));
-                o.push(ex.occlusion_at(x0 + x, y0 + y));
-            }
-        }
-        (n, o)
-    }
-
     /// The "photo": that patch rendered under the probe, with shot noise (2000 photons at the
     /// median pixel, seeded) as a camera adds.
     fn photo(integ: &Integrator, normals: &[Vec3], occ: &[f32], w: usize, h: usize) -> RgbImage {
@@ -562,7 +548,7 @@ mod synthesis {
         let integ = integrator();
         let ex = exemplar("leather_pebble");
         let (w, h) = (128, 128);
-        let (tn, to) = truth(&ex, 400, 300, w, h);
+        let (tn, to) = ex.window(400, 300, w, h);
         let tile = photo(&integ, &tn, &to, w, h);
         let m = synthesize(&tile, &BRDF, &integ, &ex, &SynthesisSettings::default()).unwrap();
         check_finite(&m);
@@ -610,7 +596,7 @@ mod synthesis {
         let fine = exemplar("fine_grain");
         assert_eq!(Neighbourhood::Auto.side(6.57), 3);
         let (w, h) = (96, 96);
-        let (tn, to) = truth(&fine, 100, 50, w, h);
+        let (tn, to) = fine.window(100, 50, w, h);
         let tile = photo(&integ, &tn, &to, w, h);
         let settings = SynthesisSettings { large_size: 64, ..SynthesisSettings::default() };
         let good = synthesize(&tile, &BRDF, &integ, &fine, &settings).unwrap();
@@ -638,7 +624,7 @@ mod synthesis {
         let integ = integrator();
         let ex = exemplar("leather_pebble");
         let (w, h) = (24, 24);
-        let (tn, to) = truth(&ex, 200, 20, w, h);
+        let (tn, to) = ex.window(200, 20, w, h);
         let tile = photo(&integ, &tn, &to, w, h);
         for nb in [Neighbourhood::Px3, Neighbourhood::Px15] {
             let base = SynthesisSettings { neighbourhood: nb, source_size: 96, large_size: 48, ..SynthesisSettings::default() };
@@ -703,7 +689,7 @@ mod synthesis {
         // A 128x128 crop of a leather map stands in for a synthesised master tile (it does not tile).
         let ex = exemplar("leather_pebble");
         let (mw, mh) = (128, 128);
-        let (tn, to) = truth(&ex, 37, 101, mw, mh);
+        let (tn, to) = ex.window(37, 101, mw, mh);
         let (msx, mix, msy, miy) = seam_stats(&tn, mw, mh);
         let t = synthesize_tileable(mw, mh, &tn, &to, &TilingSettings::default()).unwrap();
         let n = t.size;
@@ -746,7 +732,7 @@ mod synthesis {
         let integ = integrator();
         let ex = exemplar("leather_grain");
         let (w, h) = (56, 40); // not square, so a swapped axis would show
-        let (tn, to) = truth(&ex, 0, 0, w, h);
+        let (tn, to) = ex.window(0, 0, w, h);
         let tile = photo(&integ, &tn, &to, w, h);
         let settings = SynthesisSettings { source_size: 128, large_size: 96, ..SynthesisSettings::default() };
         let m = synthesize(&tile, &BRDF, &integ, &ex, &settings).unwrap();

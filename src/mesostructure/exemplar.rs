@@ -46,6 +46,19 @@ impl MesoExemplar {
         self.occlusion[self.wrap(x, y)]
     }
 
+    /// The texels `[x0, x0 + w) x [y0, y0 + h)`, wrapping periodically, as row-major normals
+    /// and occlusion (e.g. the maps of a flat, front-facing patch of this material).
+    pub fn window(&self, x0: i64, y0: i64, w: usize, h: usize) -> (Vec<Vec3>, Vec<f32>) {
+        let (mut n, mut o) = (Vec::with_capacity(w * h), Vec::with_capacity(w * h));
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                n.push(self.normal_at(x0 + x, y0 + y));
+                o.push(self.occlusion_at(x0 + x, y0 + y));
+            }
+        }
+        (n, o)
+    }
+
     fn wrap(&self, x: i64, y: i64) -> usize {
         let c = x.rem_euclid(self.width as i64) as usize;
         let r = y.rem_euclid(self.height as i64) as usize;
