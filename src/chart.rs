@@ -12,7 +12,7 @@
 use crate::capture::ChartSpec;
 use crate::cv;
 use crate::error::{Error, Result};
-use crate::image::{luminance, Mask, RgbImage};
+use crate::image::{luminance, median_in_place, Mask, RgbImage};
 use crate::io::{srgb_decode, srgb_encode};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -302,12 +302,7 @@ pub fn detect(photo: &RgbImage, settings: &ChartSettings) -> Result<Option<cv::C
 /// 8-bit sRGB bytes of `img` exposed so its median luminance maps to `key` (linear).
 pub fn tone_map_8bit(img: &RgbImage, key: f32) -> Vec<u8> {
     let mut lum: Vec<f32> = img.pixels.iter().map(|p| luminance(*p)).filter(|l| l.is_finite() && *l > 0.0).collect();
-    let median = if lum.is_empty() {
-        1.0
-    } else {
-        let mid = lum.len() / 2;
-        *lum.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
-    };
+    let median = median_in_place(&mut lum).unwrap_or(1.0);
     let k = key / median.max(1e-12);
     img.pixels
         .iter()
@@ -364,13 +359,7 @@ pub fn read_patches(
                     }
                 }
             }
-            let median = channels.map(|mut v| {
-                if v.is_empty() {
-                    return 0.0;
-                }
-                let mid = v.len() / 2;
-                *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
-            });
+            let median = channels.map(|mut v| median_in_place(&mut v).unwrap_or(0.0));
             Ok(PatchReading { median, samples, clipped: clipped_n })
         })
         .collect()

@@ -91,6 +91,30 @@ impl Mask {
         m
     }
 
+    /// Copies the rectangle `[x, x+w) x [y, y+h)`; the caller keeps it inside the mask.
+    pub fn crop(&self, x: usize, y: usize, w: usize, h: usize) -> Self {
+        let mut out = Self::filled(w, h, false);
+        for row in 0..h {
+            let src = (y + row) * self.width + x;
+            out.inside[row * w..(row + 1) * w].copy_from_slice(&self.inside[src..src + w]);
+        }
+        out
+    }
+
+    /// The mask shrunk by the whole factor `k` (`width / k` x `height / k`, partial blocks at
+    /// the edges dropped): a pixel is inside only when its whole k x k block is.
+    pub fn shrink_all(&self, k: usize) -> Self {
+        let k = k.max(1);
+        let (w, h) = (self.width / k, self.height / k);
+        let mut out = Self::filled(w, h, false);
+        for y in 0..h {
+            for x in 0..w {
+                out.inside[y * w + x] = (0..k).all(|dy| (0..k).all(|dx| self.inside[(y * k + dy) * self.width + x * k + dx]));
+            }
+        }
+        out
+    }
+
     /// Number of pixels inside the mask.
     pub fn count(&self) -> usize {
         self.inside.iter().filter(|&&b| b).count()
@@ -118,4 +142,57 @@ impl Mask {
 #[inline]
 pub fn luminance(c: [f32; 3]) -> f32 {
     0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
+}
+
+/// The upper median of `values` (the element at index `len / 2` once sorted; NaN sorts last),
+/// reordering them; `None` when empty.
+pub fn median_in_place(values: &mut [f32]) -> Option<f32> {
+    if values.is_empty() {
+        return None;
+    }
+    let mid = values.len() / 2;
+    Some(*values.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_is_the_middle_of_the_sorted_values() {
+        let values: Vec<f32> = (0..101).map(|i| ((i * 37) % 101) as f32 * 0.5).collect();
+        for n in [1usize, 2, 7, 100, 101] {
+            let mut sorted = values[..n].to_vec();
+            sorted.sort_by(f32::total_cmp);
+            assert_eq!(median_in_place(&mut values[..n].to_vec()), Some(sorted[n / 2]));
+        }
+        assert_eq!(median_in_place(&mut []), None);
+    }
+
+    #[test]
+    fn mask_crop_and_shrink_match_a_per_pixel_reference() {
+        let (w, h) = (11usize, 7usize);
+        let m = Mask { width: w, height: h, inside: (0..w * h).map(|i| (i * 7 + i / w) % 5 != 0).collect() };
+        let c = m.crop(2, 1, 6, 4);
+        for y in 0..4 {
+            for x in 0..6 {
+                assert_eq!(c.inside[y * 6 + x], m.inside[(y + 1) * w + x + 2]);
+            }
+        }
+        for k in [1usize, 2, 3] {
+            let s = m.shrink_all(k);
+            assert_eq!((s.width, s.height), (w / k, h / k));
+            for y in 0..s.height {
+                for x in 0..s.width {
+                    let mut all = true;
+                    for dy in 0..k {
+                        for dx in 0..k {
+                            all &= m.inside[(y * k + dy) * w + x * k + dx];
+                        }
+                    }
+                    assert_eq!(s.inside[y * s.width + x], all, "k {k} at ({x}, {y})");
+                }
+            }
+        }
+    }
 }

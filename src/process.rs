@@ -289,14 +289,6 @@ fn roi_crop(mask: &Mask) -> (usize, usize, usize, usize) {
     (x0, y0, x1 - x0, y1 - y0)
 }
 
-fn crop_mask(mask: &Mask, (x, y, w, h): (usize, usize, usize, usize)) -> Mask {
-    let mut out = Mask::filled(w, h, false);
-    for r in 0..h {
-        out.inside[r * w..(r + 1) * w].copy_from_slice(&mask.inside[(y + r) * mask.width + x..(y + r) * mask.width + x + w]);
-    }
-    out
-}
-
 fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) -> std::result::Result<ProcessReport, ProcessFailure> {
     let t_all = Instant::now();
     let mut timings = BTreeMap::new();
@@ -366,7 +358,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
                 .map_err(|e| Error::invalid(capture_dir.join("capture.toml"), format!("[mesostructure] {e}")))
                 .stage("mesostructure")?;
             let r = (rect[0] as usize, rect[1] as usize, rect[2] as usize, rect[3] as usize);
-            let clipped_tile = exemplar_clipped.as_ref().map(|m| crop_mask(m, r));
+            let clipped_tile = exemplar_clipped.as_ref().map(|m| m.crop(r.0, r.1, r.2, r.3));
             chart::apply_white_balance(&mut tile, gains, clipped_tile.as_ref());
             Some(tile)
         }
@@ -375,7 +367,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     let crop = roi_crop(&mask);
     let mut photo = exemplar_image.crop(crop.0, crop.1, crop.2, crop.3);
     drop(std::mem::take(&mut exemplar_image.pixels));
-    let clipped_crop = exemplar_clipped.as_ref().map(|m| crop_mask(m, crop));
+    let clipped_crop = exemplar_clipped.as_ref().map(|m| m.crop(crop.0, crop.1, crop.2, crop.3));
     chart::apply_white_balance(&mut photo, gains, clipped_crop.as_ref());
     let View { image: mut probe_image, clipped: probe_clipped, source: probe_source, .. } = probe_view;
     chart::apply_white_balance(&mut probe_image, gains, probe_clipped.as_ref());
@@ -383,7 +375,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
 
     // 4. Denoise and downsample (paper section 3.1) on the region of interest.
     let t = Instant::now();
-    let mut roi = crop_mask(&mask, crop);
+    let mut roi = mask.crop(crop.0, crop.1, crop.2, crop.3);
     // Pixels clipped in every bracket carry no radiance (their value is a lower bound): they
     // are left out of the region of interest rather than fitted.
     if let Some(clipped) = &clipped_crop {
@@ -399,7 +391,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     let shrink = shrink_factor(crop.2.max(crop.3), settings.max_roi_px);
     if shrink > 1 {
         photo = shrink_image(&photo, shrink).stage("denoise")?;
-        roi = shrink_mask(&roi, shrink);
+        roi = roi.shrink_all(shrink);
     }
     let prepared = prepare::prepare(&photo, &roi, &settings.estimator.prefilter, &exemplar_path).stage("denoise")?;
     drop(photo);
@@ -524,17 +516,6 @@ fn shrink_image(img: &RgbImage, k: usize) -> Result<RgbImage> {
     crate::cv::resize_area(&img.crop(0, 0, w * k, h * k), w, h)
 }
 
-/// `mask` shrunk by `k`: a pixel is inside only when its whole k x k block is.
-fn shrink_mask(mask: &Mask, k: usize) -> Mask {
-    let (w, h) = (mask.width / k, mask.height / k);
-    let mut out = Mask::filled(w, h, false);
-    for y in 0..h {
-        for x in 0..w {
-            out.inside[y * w + x] = (0..k).all(|dy| (0..k).all(|dx| mask.inside[(y * k + dy) * mask.width + x * k + dx]));
-        }
-    }
-    out
-}
 
 /// The frontal window `[x, y, w, h]` (exemplar pixels) in the crop's coordinates.
 fn frontal_in_crop(f: [usize; 4], crop: (usize, usize, usize, usize), mask: &Mask, dir: &Path) -> Result<Frontal> {

@@ -4,7 +4,7 @@
 
 use crate::cv;
 use crate::error::{Error, Result};
-use crate::image::{luminance, Mask, RgbImage};
+use crate::image::{luminance, median_in_place, Mask, RgbImage};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -62,11 +62,7 @@ pub fn noise_sqrt(image: &RgbImage, mask: &Mask) -> f32 {
             }
         }
     }
-    if d.is_empty() {
-        return 0.0;
-    }
-    let mid = d.len() / 2;
-    let med = *d.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+    let Some(med) = median_in_place(&mut d) else { return 0.0 };
     1.4826 * med / std::f32::consts::SQRT_2
 }
 
@@ -150,14 +146,7 @@ pub fn prepare(photo: &RgbImage, mask: &Mask, params: &PrefilterParams, photo_pa
     lin.pixels.iter_mut().for_each(|p| p.iter_mut().for_each(|c| *c = c.max(0.0) * c.max(0.0)));
     let (image, mask_out, scale) = if params.halve && photo.width >= 2 && photo.height >= 2 {
         let half = cv::downsample_half(&lin)?;
-        let mut m = Mask::filled(half.width, half.height, false);
-        for y in 0..half.height {
-            for x in 0..half.width {
-                let at = |dx: usize, dy: usize| mask.inside[(2 * y + dy) * mask.width + 2 * x + dx];
-                m.inside[y * half.width + x] = at(0, 0) && at(1, 0) && at(0, 1) && at(1, 1);
-            }
-        }
-        (half, m, 2)
+        (half, mask.shrink_all(2), 2)
     } else {
         (lin, mask.clone(), 1)
     };

@@ -2,7 +2,7 @@
 //! (bright texels removed) and the bright texels kept apart at native resolution, so that the
 //! sun is integrated exactly however sharp the lobe (estimator-findings.md, "What worked").
 
-use crate::image::luminance;
+use crate::image::{luminance, median_in_place};
 use crate::probe::{direction_of, uv_of, Probe};
 use glam::Vec3;
 use std::f32::consts::PI;
@@ -64,9 +64,7 @@ impl Environment {
     pub fn new(probe: &Probe) -> Self {
         let (w, h) = (probe.width(), probe.height());
         let mut lum: Vec<f32> = probe.image.pixels.iter().map(|p| luminance(*p)).collect();
-        let mut sorted = lum.clone();
-        let mid = sorted.len() / 2;
-        let median = *sorted.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+        let median = median_in_place(&mut lum.clone()).unwrap_or(0.0);
         let threshold = (BRIGHT_OVER_MEDIAN * median).max(f32::MIN_POSITIVE);
         let mut idx: Vec<usize> = (0..lum.len()).filter(|&i| lum[i] > threshold).collect();
         idx.sort_by(|&a, &b| lum[b].total_cmp(&lum[a]));
