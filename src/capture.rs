@@ -186,6 +186,31 @@ pub enum Roi {
     Polygon(Vec<[f64; 2]>),
 }
 
+impl Roi {
+    /// The region of interest as a mask over a `width x height` photo (`photo` names it in
+    /// errors): the mask file read and checked to be that size, or the polygon rasterised.
+    pub fn to_mask(&self, width: usize, height: usize, photo: &Path) -> Result<crate::image::Mask> {
+        match self {
+            Roi::Mask(path) => {
+                let mask = crate::io::read_mask(path)?;
+                if (mask.width, mask.height) != (width, height) {
+                    return Err(Error::invalid(
+                        path,
+                        format!(
+                            "the mask is {}x{} but the photo {} is {width}x{height}: they must be the same size",
+                            mask.width,
+                            mask.height,
+                            photo.display()
+                        ),
+                    ));
+                }
+                Ok(mask)
+            }
+            Roi::Polygon(points) => Ok(crate::image::Mask::from_polygon(width, height, points)),
+        }
+    }
+}
+
 /// Finds `exemplar.exr|.hdr`, `probe.exr|.hdr` and the ROI mask of a capture folder.
 pub fn merged_files(dir: &Path, spec: &CaptureSpec) -> Result<CaptureFiles> {
     let find = |stem: &str| -> Result<PathBuf> {

@@ -271,26 +271,7 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
     let out = a.out.clone().unwrap_or_else(|| Path::new("out").join(&inputs.name));
     let t0 = std::time::Instant::now();
     let photo = io::read_radiance(&inputs.photo)?;
-    let mask = match &inputs.roi {
-        Roi::Mask(path) => {
-            let mask = io::read_mask(path)?;
-            if (photo.width, photo.height) != (mask.width, mask.height) {
-                return Err(Error::invalid(
-                    path,
-                    format!(
-                        "the mask is {}x{} but the photo {} is {}x{}",
-                        mask.width,
-                        mask.height,
-                        inputs.photo.display(),
-                        photo.width,
-                        photo.height
-                    ),
-                ));
-            }
-            mask
-        }
-        Roi::Polygon(points) => Mask::from_polygon(photo.width, photo.height, points),
-    };
+    let mask = inputs.roi.to_mask(photo.width, photo.height, &inputs.photo)?;
     let (probe, probe_warnings) = load_probe(&inputs.probe, inputs.layout)?;
     let read_ms = t0.elapsed().as_secs_f64() * 1e3;
     let integrator = Integrator::new(&probe);

@@ -21,7 +21,7 @@ use std::time::Instant;
 
 use serde_json::{json, Value};
 
-use crate::capture::{CaptureSpec, ProbeKind, Roi};
+use crate::capture::{CaptureSpec, ProbeKind};
 use crate::chart::{self, ChartOutcome, ChartSettings};
 use crate::error::{Error, Result};
 use crate::estimate::{self, prepare, EstimatorSettings, Frontal};
@@ -256,22 +256,9 @@ fn read_merged(path: &Path) -> Result<View> {
     Ok(View { image: io::read_radiance(path)?, clipped: None, source: json!({"file": path.display().to_string()}), warnings: Vec::new() })
 }
 
-/// The region of interest at the exemplar's size.
-fn region_of_interest(dir: &Path, spec: &CaptureSpec, width: usize, height: usize) -> Result<Mask> {
-    let roi = crate::capture::roi(dir, spec)?;
-    let mask = match roi {
-        Roi::Mask(path) => {
-            let mask = io::read_mask(&path)?;
-            if (mask.width, mask.height) != (width, height) {
-                return Err(Error::invalid(
-                    &path,
-                    format!("the mask is {}x{} but the exemplar photo is {width}x{height}: they must be the same size", mask.width, mask.height),
-                ));
-            }
-            mask
-        }
-        Roi::Polygon(points) => Mask::from_polygon(width, height, &points),
-    };
+/// The region of interest at the exemplar's size (`photo` names the exemplar in errors).
+fn region_of_interest(dir: &Path, spec: &CaptureSpec, width: usize, height: usize, photo: &Path) -> Result<Mask> {
+    let mask = crate::capture::roi(dir, spec)?.to_mask(width, height, photo)?;
     if mask.count() == 0 {
         return Err(Error::invalid(dir.join("capture.toml"), "the region of interest selects no pixel of the exemplar photo"));
     }
@@ -339,7 +326,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     };
 
     let t = Instant::now();
-    let mask = region_of_interest(capture_dir, &spec, exemplar.image.width, exemplar.image.height).stage("read")?;
+    let mask = region_of_interest(capture_dir, &spec, exemplar.image.width, exemplar.image.height, &exemplar_path).stage("read")?;
     *timings.entry("read".to_string()).or_insert(0.0) += ms_since(t);
 
     // 3. Chart and white balance.
