@@ -211,14 +211,15 @@ impl Roi {
     }
 }
 
+/// The merged HDR file `STEM.exr` (or else `STEM.hdr`) of a capture folder, when present.
+pub fn merged_file(dir: &Path, stem: &str) -> Option<PathBuf> {
+    ["exr", "hdr"].iter().map(|ext| dir.join(format!("{stem}.{ext}"))).find(|p| p.is_file())
+}
+
 /// Finds `exemplar.exr|.hdr`, `probe.exr|.hdr` and the ROI mask of a capture folder.
 pub fn merged_files(dir: &Path, spec: &CaptureSpec) -> Result<CaptureFiles> {
     let find = |stem: &str| -> Result<PathBuf> {
-        ["exr", "hdr"]
-            .iter()
-            .map(|ext| dir.join(format!("{stem}.{ext}")))
-            .find(|p| p.is_file())
-            .ok_or_else(|| {
+        merged_file(dir, stem).ok_or_else(|| {
                 Error::invalid(dir, format!("no {stem}.exr or {stem}.hdr in the capture folder (bracketed {stem}/ folders need `swatch process`)"))
             })
     };

@@ -6,7 +6,6 @@ use crate::capture::{merged_files, CaptureSpec, ProbeKind, Roi};
 use crate::error::{Error, Result};
 use crate::estimate::{self, EstimatorSettings, Frontal, Method, Speed};
 use crate::hdr::{self, align::AlignSettings, MergeMode, MergeSettings, Response};
-use crate::image::Mask;
 use crate::io;
 use crate::package::{self, MaterialJson, WhiteBalance};
 use crate::probe::{load_probe, ProbeLayout};
@@ -280,7 +279,7 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
     let mut est = estimate::estimate(&photo, &mask, frontal, &integrator, &settings, &inputs.photo)?;
     est.timings_ms.insert("read".into(), read_ms);
     let t = std::time::Instant::now();
-    let size = preview_size(&mask);
+    let size = package::preview_size(&mask, 512);
     let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
     est.timings_ms.insert("preview".into(), t.elapsed().as_secs_f64() * 1e3);
     let wb = WhiteBalance { source: "none", gains: [1.0; 3] };
@@ -311,10 +310,6 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
     Ok(())
 }
 
-/// Sphere preview size: the mask's bounding-box height, within [64, 512].
-fn preview_size(mask: &Mask) -> usize {
-    mask.bounding_box().map(|(_, _, _, h)| h).unwrap_or(256).clamp(64, 512)
-}
 
 fn run_process(a: ProcessArgs) -> Result<()> {
     let settings = ProcessSettings {

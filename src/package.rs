@@ -87,6 +87,18 @@ pub struct Software {
     pub version: &'static str,
 }
 
+impl Software {
+    /// This build of swatch.
+    pub fn this() -> Self {
+        Self { name: "swatch", version: env!("CARGO_PKG_VERSION") }
+    }
+}
+
+/// Side of the preview sphere: the mask's bounding-box height, within `[64, max]` pixels.
+pub fn preview_size(mask: &Mask, max: usize) -> usize {
+    mask.bounding_box().map(|(_, _, _, h)| h).unwrap_or(256).clamp(64, max.max(64))
+}
+
 impl<'a> MaterialJson<'a> {
     /// Assembles material.json from an estimate.
     pub fn new(capture: &str, est: &'a Estimate, settings: &'a EstimatorSettings, wb: WhiteBalance, extra_warnings: &[String]) -> Self {
@@ -114,7 +126,7 @@ impl<'a> MaterialJson<'a> {
             },
             timings_ms: est.timings_ms.clone(),
             estimator: settings,
-            software: Software { name: "swatch", version: env!("CARGO_PKG_VERSION") },
+            software: Software::this(),
         }
     }
 }

@@ -164,7 +164,7 @@ pub fn write_error(dest: &Path, name: &str, failure: &ProcessFailure) -> Result<
         "stage": failure.stage,
         "message": failure.error.to_string(),
         "file": file,
-        "software": {"name": "swatch", "version": env!("CARGO_PKG_VERSION")},
+        "software": package::Software::this(),
     });
     package::write_package(dest, |dir| package::write_json(dir, "error.json", &body))
 }
@@ -191,7 +191,7 @@ enum ViewInput {
 
 fn find_view(dir: &Path, stem: &str, warnings: &mut Vec<String>) -> Result<ViewInput> {
     let brackets = dir.join(stem);
-    let merged = ["exr", "hdr"].iter().map(|e| dir.join(format!("{stem}.{e}"))).find(|p| p.is_file());
+    let merged = crate::capture::merged_file(dir, stem);
     match (brackets.is_dir(), merged) {
         (true, Some(m)) => {
             warnings.push(format!("both {stem}/ and {} are present: the brackets were merged and the file ignored", m.display()));
@@ -423,7 +423,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
 
     // 8. Write the package.
     let t = Instant::now();
-    let size = prepared.mask.bounding_box().map(|(_, _, _, h)| h).unwrap_or(256).clamp(64, PREVIEW_MAX_PX);
+    let size = package::preview_size(&prepared.mask, PREVIEW_MAX_PX);
     let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
     timings.insert("preview".to_string(), ms_since(t));
     let t = Instant::now();
