@@ -320,11 +320,7 @@ pub fn read_patches(
     inset: f32,
 ) -> Result<Vec<PatchReading>> {
     let h = cv::perspective_transform(reference.box_corners(), corners)?;
-    let map = |x: f32, y: f32| -> [f32; 2] {
-        let (x, y) = (f64::from(x), f64::from(y));
-        let w = h[2][0] * x + h[2][1] * y + h[2][2];
-        [((h[0][0] * x + h[0][1] * y + h[0][2]) / w) as f32, ((h[1][0] * x + h[1][1] * y + h[1][2]) / w) as f32]
-    };
+    let map = |x: f32, y: f32| cv::project(&h, x.into(), y.into()).map(|v| v as f32);
     let inset = inset.clamp(0.0, 0.45);
     (0..reference.patches.len())
         .map(|i| {

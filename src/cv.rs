@@ -361,6 +361,12 @@ pub fn perspective_transform(from: [[f32; 2]; 4], to: [[f32; 2]; 4]) -> Result<[
     Ok(h)
 }
 
+/// The point `(x, y)` mapped by the homography `h` (as [`perspective_transform`] returns it).
+pub fn project(h: &[[f64; 3]; 3], x: f64, y: f64) -> [f64; 2] {
+    let w = h[2][0] * x + h[2][1] * y + h[2][2];
+    [(h[0][0] * x + h[0][1] * y + h[0][2]) / w, (h[1][0] * x + h[1][1] * y + h[1][2]) / w]
+}
+
 /// Whether three of the four points are (nearly) collinear: a triangle area below 1e-6 of the
 /// squared extent of the points.
 fn has_collinear_triple(q: [[f32; 2]; 4]) -> bool {

@@ -604,11 +604,7 @@ fn the_perspective_transform_maps_corners_exactly() {
     let from = [[0.0f32, 0.0], [16.75, 0.0], [16.75, 11.25], [0.0, 11.25]];
     let to = [[100.0f32, 50.0], [300.0, 60.0], [290.0, 200.0], [110.0, 190.0]];
     let h = swatch::cv::perspective_transform(from, to).expect("homography");
-    let map = |[x, y]: [f32; 2]| {
-        let (x, y) = (f64::from(x), f64::from(y));
-        let w = h[2][0] * x + h[2][1] * y + h[2][2];
-        [(h[0][0] * x + h[0][1] * y + h[0][2]) / w, (h[1][0] * x + h[1][1] * y + h[1][2]) / w]
-    };
+    let map = |[x, y]: [f32; 2]| swatch::cv::project(&h, x.into(), y.into());
     for (f, t) in from.iter().zip(&to) {
         let p = map(*f);
         assert!((p[0] - f64::from(t[0])).abs() < 1e-6 && (p[1] - f64::from(t[1])).abs() < 1e-6, "{f:?} -> {p:?}, want {t:?}");

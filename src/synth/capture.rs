@@ -167,12 +167,7 @@ pub fn render_scene(cap: &SyntheticCapture) -> Result<SyntheticScene> {
 /// `flat` = `Cd(+z)`.
 fn draw_chart(img: &mut RgbImage, corners: [[f32; 2]; 4], reference: &Reference, flat: [f32; 3]) -> Result<()> {
     let to_chart = cv::perspective_transform(corners, reference.box_corners())?;
-    let map = |x: f32, y: f32| -> (f32, f32) {
-        let (x, y) = (f64::from(x), f64::from(y));
-        let h = &to_chart;
-        let w = h[2][0] * x + h[2][1] * y + h[2][2];
-        (((h[0][0] * x + h[0][1] * y + h[0][2]) / w) as f32, ((h[1][0] * x + h[1][1] * y + h[1][2]) / w) as f32)
-    };
+    let map = |x: f32, y: f32| cv::project(&to_chart, x.into(), y.into()).map(|v| v as f32);
     let [bw, bh] = reference.box_units;
     let albedo_at = |u: f32, v: f32| -> Option<[f32; 3]> {
         if !(0.0..bw).contains(&u) || !(0.0..bh).contains(&v) {
@@ -195,7 +190,7 @@ fn draw_chart(img: &mut RgbImage, corners: [[f32; 2]; 4], reference: &Reference,
             let before = img.get(x, y);
             let mut acc = [0.0f32; 3];
             for (dx, dy) in [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)] {
-                let (u, v) = map(x as f32 + dx, y as f32 + dy);
+                let [u, v] = map(x as f32 + dx, y as f32 + dy);
                 let c = match albedo_at(u, v) {
                     Some(a) => std::array::from_fn(|k| a[k] * flat[k]),
                     None => before,
