@@ -387,7 +387,7 @@ fn run_merge(a: MergeArgs) -> Result<()> {
     let response = match (&a.response, set.depth()) {
         (Some(p), _) => Some(Response::load(p)?),
         (None, hdr::brackets::BitDepth::Eight) => {
-            let r = hdr::calibrate_debevec(&set)?;
+            let r = hdr::calibrate_response(&set)?;
             if let Some(p) = &a.save_response {
                 r.save(p)?;
             }

@@ -227,7 +227,7 @@ fn merge_view(
     time("align", t);
     let t = Instant::now();
     let recovered = match (set.depth(), response) {
-        (BitDepth::Eight, None) => Some(hdr::calibrate_debevec(&set)?),
+        (BitDepth::Eight, None) => Some(hdr::calibrate_response(&set)?),
         _ => None,
     };
     time("response", t);

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use swatch::hdr::align::{align, AlignSettings};
 use swatch::hdr::brackets::{read_bracket_files, read_brackets, BracketSet, Codes, Exposure};
 use swatch::hdr::merge::{debevec_weight, merge, MergeMode, MergeSettings};
-use swatch::hdr::response::{calibrate_debevec, calibrate_debevec_with, CalibrateSettings, Response};
+use swatch::hdr::response::{calibrate_response, calibrate_response_with, CalibrateSettings, Response};
 use swatch::hdr::Bracket;
 use swatch::image::RgbImage;
 use swatch::synth::camera::{self, Camera, Shot};
@@ -272,7 +272,7 @@ fn debevec_weights_are_opencvs_triangle() {
 #[test]
 fn debevec_mode_matches_opencv_merge_debevec() {
     let (_dir, set) = read_scene("hdr-debevec", 2);
-    let response = calibrate_debevec(&set).expect("calibrate");
+    let response = calibrate_response(&set).expect("calibrate");
     let ours = merge(&set, Some(&response), &MergeSettings::mode(MergeMode::Debevec)).expect("merge");
     let reference = opencv_merge(&set, &response);
     // Well exposed: some bracket has every channel in [10, 245].
@@ -312,7 +312,7 @@ fn calib_response(dir: &Path) -> Response {
     write_brackets(&cal_dir, &shots, &[], 500);
     let cal = read_brackets(&cal_dir, &no_overrides()).expect("read calibration set");
     let path = dir.join("calib-response.json");
-    calibrate_debevec(&cal).expect("calibrate").save(&path).expect("save");
+    calibrate_response(&cal).expect("calibrate").save(&path).expect("save");
     Response::load(&path).expect("load")
 }
 
@@ -321,8 +321,8 @@ fn robust_mode_is_within_3_percent_of_truth_and_beats_opencv() {
     let (dir, set) = read_scene("hdr-accuracy", 3);
     let truth = truth();
     let valid = evaluation_mask(&set);
-    let per_capture = calibrate_debevec(&set).expect("calibrate");
-    let per_capture_opencv = calibrate_debevec_with(&set, &CalibrateSettings::opencv()).expect("calibrate");
+    let per_capture = calibrate_response(&set).expect("calibrate");
+    let per_capture_opencv = calibrate_response_with(&set, &CalibrateSettings::opencv()).expect("calibrate");
     let calib = calib_response(&dir);
     let known = true_response();
     let mut errs = BTreeMap::new();
@@ -522,7 +522,7 @@ fn sixteen_bit_tiffs_are_linear_and_take_exposures_from_overrides() {
     // Photon noise of an 8000 e- sensor bounds the error; the scale is unbiased.
     assert!(err < 0.025);
     assert!((g - 1.0).abs() < 0.005);
-    expect_error(calibrate_debevec(&set), "raw_0.tif", "16-bit");
+    expect_error(calibrate_response(&set), "raw_0.tif", "16-bit");
     expect_error(merge(&set, None, &MergeSettings::mode(MergeMode::Debevec)), "raw_0.tif", "robust");
 }
 
@@ -612,7 +612,7 @@ fn damaged_files_are_errors_not_panics() {
 #[test]
 fn response_files_round_trip_and_bad_ones_are_refused() {
     let (dir, set) = read_scene("hdr-response", 15);
-    let response = calibrate_debevec(&set).expect("calibrate");
+    let response = calibrate_response(&set).expect("calibrate");
     assert_eq!(response.values().len(), 256);
     // Monotone where the codes carry information.
     for c in 0..3 {

@@ -336,12 +336,12 @@ fn response_deviation(resp: &swatch::hdr::Response, truth: &swatch::hdr::Respons
 // CalibrateDebevec 0.91. Bounds: 0.08 for the default, and at least 3x better than OpenCV.
 #[test]
 fn the_polynomial_response_recovers_the_camera_curve_where_opencv_does_not() {
-    use swatch::hdr::response::{calibrate_debevec_with, CalibrateSettings};
+    use swatch::hdr::response::{calibrate_response_with, CalibrateSettings};
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bracketed_capture/exemplar");
     let set = swatch::hdr::read_brackets(&dir, &Default::default()).expect("brackets");
     let truth = swatch::synth::camera::Camera::default().true_response();
-    let ours = response_deviation(&calibrate_debevec_with(&set, &CalibrateSettings::default()).expect("default"), &truth, 30, 248);
-    let opencv = response_deviation(&calibrate_debevec_with(&set, &CalibrateSettings::opencv()).expect("opencv"), &truth, 30, 248);
+    let ours = response_deviation(&calibrate_response_with(&set, &CalibrateSettings::default()).expect("default"), &truth, 30, 248);
+    let opencv = response_deviation(&calibrate_response_with(&set, &CalibrateSettings::opencv()).expect("opencv"), &truth, 30, 248);
     println!("worst deviation from the true curve, codes 30..248: swatch {ours:.3}, OpenCV {opencv:.3}");
     assert!(ours < 0.08, "default response {ours} off the true curve");
     assert!(ours * 3.0 < opencv, "default response {ours} not clearly better than OpenCV's {opencv}");

@@ -146,7 +146,7 @@ pub fn merge(set: &BracketSet, response: Option<&Response>, settings: &MergeSett
         }
         (MergeMode::Robust, BitDepth::Eight) => {
             let response = response.ok_or_else(|| {
-                Error::Usage("8-bit brackets need a response curve: recover one (calibrate_debevec) or load one from calib/".into())
+                Error::Usage("8-bit brackets need a response curve: recover one (calibrate_response) or load one from calib/".into())
             })?;
             let linear: Vec<[f32; 3]> = response.values().to_vec();
             let tables = robust_tables(set, &linear, settings);

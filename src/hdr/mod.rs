@@ -4,8 +4,8 @@
 //! - [`brackets`]: read a folder of JPEG / PNG / 8- and 16-bit TIFF exposures and their
 //!   exposure settings (EXIF or capture.toml `[exposures]`), normalised to one unit;
 //! - [`align`]: translate hand-held brackets onto the middle one (OpenCV `AlignMTB`);
-//! - [`response`]: the camera response curve (OpenCV `CalibrateDebevec`), saved to and loaded
-//!   from `calib/` as JSON or TOML;
+//! - [`response`]: the camera response curve (a Mitsunaga-Nayar polynomial fit, or OpenCV
+//!   `CalibrateDebevec`), saved to and loaded from `calib/` as JSON or TOML;
 //! - [`merge`]: the merge itself, OpenCV-compatible `debevec` or the default `robust` one.
 //!
 //! Units: merged radiance is in response units per unit of *relative exposure*
@@ -36,4 +36,4 @@ pub mod response;
 
 pub use brackets::{read_brackets, Bracket, BracketSet, Codes, Exposure};
 pub use merge::{merge, MergeMode, MergeSettings, Merged, NoiseModel};
-pub use response::{calibrate_debevec, Response};
+pub use response::{calibrate_response, Response};

@@ -152,12 +152,6 @@ pub enum CalibrateSolver {
     /// and 255 (opencv/opencv issue 24966), so clipped samples pull on the curve, and on a
     /// capture that is mostly one backdrop its grid samples few distinct codes.
     OpenCv,
-    /// swatch: the same least-squares system (data rows weighted by Debevec's hat, second
-    /// differences weighted by `lambda`, code 128 pinned to 1), but with weight 0 for samples at
-    /// or above the saturation code or at or below code 2, and sample pixels chosen from smooth
-    /// areas spread evenly over each channel's codes in the middle bracket; solved by OpenCV
-    /// `solve` (QR).
-    Weighted,
     /// swatch: Mitsunaga and Nayar's polynomial response (1999): `f^-1(z / 255)` a polynomial
     /// of the given degree, fitted by linear least squares to the known exposure ratios of
     /// every pair of brackets at the stratified sample pixels (clipped and near-black samples
@@ -171,8 +165,9 @@ pub enum CalibrateSolver {
 impl Default for CalibrateSettings {
     /// swatch's polynomial solver, degree 4, 1000 stratified samples. Measured on the bundled
     /// bracketed capture (mostly backdrop): within 5 % of the true curve at codes 30..248 (at
-    /// code 20 up to 49 %); OpenCV's CalibrateDebevec there up to 91 %, the weighted free-form
-    /// solve up to 30 %; degrees 6 and 8 overfit.
+    /// code 20 up to 49 %); OpenCV's CalibrateDebevec there up to 91 %; a free-form
+    /// Debevec-Malik solve with clipped codes at weight 0 (tried, not kept) up to 30 %; degrees
+    /// 6 and 8 overfit.
     fn default() -> Self {
         Self { samples: 1000, lambda: 10.0, random: false, solver: CalibrateSolver::Polynomial { degree: 4 } }
     }
@@ -186,16 +181,16 @@ impl CalibrateSettings {
 }
 
 /// Recovers the camera response of an 8-bit bracket set with the default settings (see
-/// [`calibrate_debevec_with`]).
-pub fn calibrate_debevec(set: &BracketSet) -> Result<Response> {
-    calibrate_debevec_with(set, &CalibrateSettings::default())
+/// [`calibrate_response_with`]).
+pub fn calibrate_response(set: &BracketSet) -> Result<Response> {
+    calibrate_response_with(set, &CalibrateSettings::default())
 }
 
-/// Recovers the camera response of an 8-bit bracket set (Debevec and Malik 1997): linear value
-/// per code and channel, scaled so that code 128 maps to 1, in the units of the set's relative
-/// exposures. The weighted solver applies the brackets' alignment offsets; OpenCV's does not
+/// Recovers the camera response of an 8-bit bracket set (Mitsunaga and Nayar's polynomial by
+/// default, Debevec and Malik's through OpenCV on request): linear value per code and channel, scaled so that code 128 maps to 1, in the units of the set's relative
+/// exposures. The polynomial solver applies the brackets' alignment offsets; OpenCV's does not
 /// (calibrate from a tripod set).
-pub fn calibrate_debevec_with(set: &BracketSet, settings: &CalibrateSettings) -> Result<Response> {
+pub fn calibrate_response_with(set: &BracketSet, settings: &CalibrateSettings) -> Result<Response> {
     if set.depth() == BitDepth::Sixteen {
         return Err(Error::invalid(
             &set.brackets()[0].path,
@@ -225,12 +220,6 @@ pub fn calibrate_debevec_with(set: &BracketSet, settings: &CalibrateSettings) ->
             let n = samples[0].len() / 3;
             (linear, format!("swatch polynomial response (Mitsunaga-Nayar, degree {degree}, {n} stratified samples)"))
         }
-        CalibrateSolver::Weighted => {
-            let samples = stratified_samples(set, settings.samples.max(3) as usize);
-            let linear = solve_weighted(&samples, &times, settings.lambda)?;
-            let n = samples[0].len() / 3;
-            (linear, format!("swatch weighted Debevec-Malik ({n} stratified samples, lambda {}, clipped codes weight 0)", settings.lambda))
-        }
     };
     let source = format!("{source} from {}", names.join(", "));
     check_values(&linear).map_err(|p| Error::invalid(&set.brackets()[0].path, format!("recovered response unusable: {p}")))?;
@@ -245,50 +234,6 @@ fn data_weight(z: u8) -> f64 {
     } else {
         f64::from(z.min(255 - z))
     }
-}
-
-/// Solves the Debevec-Malik system per channel: `samples[j]` holds bracket `j`'s RGB codes at
-/// the sample pixels, `times` the relative exposures; returns `exp(g(z))` with `g(128) = 0`.
-fn solve_weighted(samples: &[Vec<u8>], times: &[f32], lambda: f32) -> Result<Vec<[f32; 3]>> {
-    let n = samples[0].len() / 3;
-    let cols = CODES + n;
-    let mut out = vec![[0.0f32; 3]; CODES];
-    for c in 0..3 {
-        let mut a: Vec<f64> = Vec::new();
-        let mut b: Vec<f64> = Vec::new();
-        let mut row = |entries: &[(usize, f64)], rhs: f64| {
-            let start = a.len();
-            a.resize(start + cols, 0.0);
-            for &(k, v) in entries {
-                a[start + k] += v;
-            }
-            b.push(rhs);
-        };
-        for i in 0..n {
-            for (j, img) in samples.iter().enumerate() {
-                let z = img[i * 3 + c];
-                let w = data_weight(z);
-                if w > 0.0 {
-                    row(&[(usize::from(z), w), (CODES + i, -w)], w * f64::from(times[j]).ln());
-                }
-            }
-        }
-        row(&[(128, 1.0)], 0.0);
-        for z in 1..CODES - 1 {
-            let w = f64::from(lambda) * f64::from((z as u8).min(255 - z as u8)).max(1.0);
-            row(&[(z - 1, w), (z, -2.0 * w), (z + 1, w)], 0.0);
-        }
-        // A sample never well exposed has a free log radiance: tie it weakly to the mean.
-        for i in 0..n {
-            row(&[(CODES + i, 1e-6)], 0.0);
-        }
-        let rows = b.len();
-        let x = crate::cv::least_squares(&a, rows, cols, &b)?;
-        for z in 0..CODES {
-            out[z][c] = x[z].exp() as f32;
-        }
-    }
-    Ok(out)
 }
 
 /// Fits `f^-1(x) = sum a_k x^k` (x = code / 255, `sum a_k = 1`) per channel to the exposure
@@ -369,7 +314,7 @@ fn stratified_samples(set: &BracketSet, count: usize) -> Vec<Vec<u8>> {
         if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
             return false;
         }
-        let c = mid[(y * w + x) * 3..(y * w + x) * 3 + 3].to_vec();
+        let c = &mid[(y * w + x) * 3..(y * w + x) * 3 + 3];
         [(x - 1, y), (x + 1, y), (x, y - 1), (x, y + 1)]
             .iter()
             .all(|&(nx, ny)| (0..3).all(|k| (i32::from(mid[(ny * w + nx) * 3 + k]) - i32::from(c[k])).abs() <= 3))
