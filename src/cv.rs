@@ -373,7 +373,7 @@ fn has_collinear_triple(q: [[f32; 2]; 4]) -> bool {
     let q = q.map(|p| p.map(f64::from));
     let extent = q.iter().flat_map(|a| q.iter().map(move |b| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2))).fold(0.0, f64::max);
     let area2 = |a: [f64; 2], b: [f64; 2], c: [f64; 2]| ((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])).abs();
-    !(extent > 0.0)
+    extent.is_nan() || extent <= 0.0
         || [(0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)].iter().any(|&(i, j, k)| area2(q[i], q[j], q[k]) <= 1e-6 * extent)
 }
 
