@@ -26,6 +26,7 @@ pub mod render;
 pub mod mesostructure;
 pub mod synth;
 pub mod estimate;
+pub mod devset;
 pub mod package;
 pub mod process;
 pub mod watch;

@@ -1,0 +1,161 @@
+//! Speed against error of the estimator on the independent dev captures (`../shared/data/devset`
+//! and `devset2`, path-traced by Mitsuba 3), per half of the fixed split (tuned / held out).
+//!
+//! `cargo bench --bench devset [-- [--settings robust/fast,robust/default,...] [--filter NAME]
+//! [--scale K] [--plot out/devset_speed_error.png]]`. Without ../shared it says so and exits 0.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use swatch::brdf::Brdf;
+use swatch::devset::{self, ErrorSummary, Half};
+use swatch::estimate::{estimate, EstimatorSettings, Method, Speed};
+use swatch::render::Integrator;
+
+struct Args {
+    settings: Vec<(Method, Speed)>,
+    filter: Option<String>,
+    scale: f32,
+    plot: Option<PathBuf>,
+    per_capture: bool,
+    /// `path.to.key=json` overrides of the preset's settings (experiments without a rebuild).
+    overrides: Vec<(String, serde_json::Value)>,
+}
+
+fn parse_args() -> Args {
+    let mut a = Args {
+        settings: vec![
+            (Method::Robust, Speed::Fast),
+            (Method::Robust, Speed::Default),
+            (Method::Robust, Speed::Accurate),
+            (Method::Paper, Speed::Default),
+        ],
+        filter: None,
+        scale: 1.0,
+        plot: Some(PathBuf::from("target/devset_speed_error.png")),
+        per_capture: true,
+        overrides: Vec::new(),
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(arg) = it.next() {
+        match arg.as_str() {
+            "--settings" => {
+                a.settings = it
+                    .next()
+                    .unwrap_or_default()
+                    .split(',')
+                    .filter_map(|s| {
+                        let (m, sp) = s.split_once('/')?;
+                        let m = match m { "robust" => Method::Robust, "paper" => Method::Paper, _ => return None };
+                        let sp = match sp { "fast" => Speed::Fast, "default" => Speed::Default, "accurate" => Speed::Accurate, _ => return None };
+                        Some((m, sp))
+                    })
+                    .collect()
+            }
+            "--filter" => a.filter = it.next(),
+            "--scale" => a.scale = it.next().and_then(|s| s.parse().ok()).unwrap_or(1.0),
+            "--plot" => a.plot = it.next().map(PathBuf::from),
+            "--no-plot" => a.plot = None,
+            "--quiet" => a.per_capture = false,
+            "--set" => {
+                if let Some((k, v)) = it.next().as_deref().and_then(|kv| kv.split_once('=')) {
+                    let v = serde_json::from_str(v).unwrap_or(serde_json::Value::String(v.to_string()));
+                    a.overrides.push((k.to_string(), v));
+                }
+            }
+            _ => {}
+        }
+    }
+    a
+}
+
+/// The preset with `overrides` applied by key path (`robust.reverse_weight=0.3`).
+fn settings_for(method: Method, speed: Speed, overrides: &[(String, serde_json::Value)]) -> EstimatorSettings {
+    let preset = EstimatorSettings::preset(method, speed);
+    if overrides.is_empty() {
+        return preset;
+    }
+    let mut v = serde_json::to_value(&preset).expect("settings serialise");
+    for (path, value) in overrides {
+        let mut node = &mut v;
+        for key in path.split('.') {
+            node = &mut node[key];
+        }
+        *node = value.clone();
+    }
+    serde_json::from_value(v).unwrap_or_else(|e| panic!("bad --set override: {e}"))
+}
+
+fn label(m: Method, s: Speed) -> String {
+    format!("{m:?}/{s:?}").to_lowercase()
+}
+
+fn main() {
+    let args = parse_args();
+    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
+    let dirs = devset::capture_dirs(&shared);
+    if dirs.is_empty() {
+        println!("skipped: no dev captures under {} (the dev set lives in ../shared)", shared.display());
+        return;
+    }
+    // Per setting: (estimate, truth, half, ms).
+    let mut results: Vec<Vec<(Brdf, Brdf, Half, f64)>> = vec![Vec::new(); args.settings.len()];
+    for dir in &dirs {
+        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if args.filter.as_ref().is_some_and(|f| !name.contains(f.as_str())) {
+            continue;
+        }
+        let mut cap = match devset::load(dir) {
+            Ok(c) => c,
+            Err(e) => {
+                println!("{name}: cannot read: {e}");
+                continue;
+            }
+        };
+        if args.scale != 1.0 {
+            for p in &mut cap.photo.pixels {
+                *p = p.map(|x| x * args.scale);
+            }
+        }
+        let t = cap.truth;
+        let integ = Integrator::new(&cap.probe);
+        for (si, &(method, speed)) in args.settings.iter().enumerate() {
+            let s = settings_for(method, speed, &args.overrides);
+            let t0 = Instant::now();
+            let r = estimate(&cap.photo, &cap.mask, None, &integ, &s, &cap.dir);
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            match r {
+                Ok(est) => {
+                    let mut b = est.brdf;
+                    // Report against the truth of the unscaled capture, albedos rescaled.
+                    b.diffuse_albedo = b.diffuse_albedo.map(|x| x / args.scale);
+                    b.specular_albedo /= args.scale;
+                    if args.per_capture {
+                        println!(
+                            "{name:<34} {:<16} {ms:>7.0} ms  rho_d [{:.3} {:.3} {:.3}] ({:.3} {:.3} {:.3})  rho_s {:.4} ({:.4})  m {:.4} ({:.4}) {:+.0}%",
+                            label(method, speed),
+                            b.diffuse_albedo[0], b.diffuse_albedo[1], b.diffuse_albedo[2],
+                            t.diffuse_albedo[0], t.diffuse_albedo[1], t.diffuse_albedo[2],
+                            b.specular_albedo, t.specular_albedo, b.roughness, t.roughness,
+                            100.0 * (b.roughness / t.roughness - 1.0),
+                        );
+                    }
+                    results[si].push((b, t, cap.half, ms));
+                }
+                Err(e) => println!("{name:<34} {:<16} failed: {e}", label(method, speed)),
+            }
+        }
+    }
+    println!("\n## Dev captures (independent path tracer), scale {}", args.scale);
+    println!("{:<16} {:<9} {:>8}  summary", "setting", "half", "mean ms");
+    for (si, &(method, speed)) in args.settings.iter().enumerate() {
+        for (half, name) in [(None, "all"), (Some(Half::Tuned), "tuned"), (Some(Half::HeldOut), "held-out")] {
+            let rows: Vec<_> = results[si].iter().filter(|r| half.is_none_or(|h| r.2 == h)).collect();
+            if rows.is_empty() {
+                continue;
+            }
+            let pairs: Vec<(Brdf, Brdf)> = rows.iter().map(|r| (r.0, r.1)).collect();
+            let ms = rows.iter().map(|r| r.3).sum::<f64>() / rows.len() as f64;
+            println!("{:<16} {:<9} {:>8.0}  {}", label(method, speed), name, ms, ErrorSummary::of(&pairs));
+        }
+    }
+}
