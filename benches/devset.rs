@@ -19,6 +19,10 @@ struct Args {
     per_capture: bool,
     /// `path.to.key=json` overrides of the preset's settings (experiments without a rebuild).
     overrides: Vec<(String, serde_json::Value)>,
+    /// Print only the tuned half (while tuning: the held-out half stays unseen).
+    tuned_only: bool,
+    /// Also print the loss at the truth and at the estimate (search failure or biased loss?).
+    diagnose: bool,
 }
 
 fn parse_args() -> Args {
@@ -34,6 +38,8 @@ fn parse_args() -> Args {
         plot: Some(PathBuf::from("target/devset_speed_error.png")),
         per_capture: true,
         overrides: Vec::new(),
+        tuned_only: false,
+        diagnose: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
@@ -56,6 +62,8 @@ fn parse_args() -> Args {
             "--plot" => a.plot = it.next().map(PathBuf::from),
             "--no-plot" => a.plot = None,
             "--quiet" => a.per_capture = false,
+            "--tuned-only" => a.tuned_only = true,
+            "--diagnose" => a.diagnose = true,
             "--set" => {
                 if let Some((k, v)) = it.next().as_deref().and_then(|kv| kv.split_once('=')) {
                     let v = serde_json::from_str(v).unwrap_or(serde_json::Value::String(v.to_string()));
@@ -85,6 +93,27 @@ fn settings_for(method: Method, speed: Speed, overrides: &[(String, serde_json::
     serde_json::from_value(v).unwrap_or_else(|e| panic!("bad --set override: {e}"))
 }
 
+/// Loss of the robust fit at the truth (albedos as true and refitted at the true m) against
+/// the loss at the estimate: a lower loss at the estimate means the loss, not the search, errs.
+fn diagnose(cap: &devset::DevCapture, integ: &Integrator, s: &EstimatorSettings, est: &Brdf) {
+    use swatch::estimate::robust::{fit, loss_at, PhotoCloud, SphereSamples};
+    let Ok(prepared) = swatch::estimate::prepare::prepare(&cap.photo, &cap.mask, &s.prefilter, &cap.dir) else { return };
+    let cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, s.robust.max_photo_points);
+    let sphere = swatch::render::AnalysisSphere::new(s.sphere_diameter);
+    let cd = swatch::render::diffuse_basis(integ, &sphere.normals);
+    let theta = |b: &Brdf| glam::Vec4::new(b.diffuse_albedo[0], b.diffuse_albedo[1], b.diffuse_albedo[2], b.specular_albedo);
+    let at_truth = SphereSamples::render(integ, &sphere, &cd, cap.truth.roughness, &s.robust);
+    let at_est = SphereSamples::render(integ, &sphere, &cd, est.roughness, &s.robust);
+    let lt = loss_at(&cloud, &at_truth, theta(&cap.truth), &s.robust);
+    let refit = fit(&cloud, &at_truth, theta(&cap.truth), 1.0, &s.robust);
+    let le = loss_at(&cloud, &at_est, theta(est), &s.robust);
+    println!(
+        "    loss at truth {:.4} (fwd {:.4}), truth m refit {:.4} -> rho_d [{:.3} {:.3} {:.3}] rho_s {:.4}; at estimate {:.4} (fwd {:.4}) => {}",
+        lt.0, lt.1, refit.loss, refit.diffuse_albedo[0], refit.diffuse_albedo[1], refit.diffuse_albedo[2], refit.specular_albedo,
+        le.0, le.1, if le.0 < refit.loss { "loss biased" } else { "search failure" }
+    );
+}
+
 fn label(m: Method, s: Speed) -> String {
     format!("{m:?}/{s:?}").to_lowercase()
 }
@@ -101,7 +130,10 @@ fn main() {
     let mut results: Vec<Vec<(Brdf, Brdf, Half, f64)>> = vec![Vec::new(); args.settings.len()];
     for dir in &dirs {
         let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        if args.filter.as_ref().is_some_and(|f| !name.contains(f.as_str())) {
+        if args.filter.as_ref().is_some_and(|f| !f.split(',').any(|p| name.contains(p))) {
+            continue;
+        }
+        if args.tuned_only && devset::half_of(&name) == Half::HeldOut {
             continue;
         }
         let mut cap = match devset::load(dir) {
@@ -139,6 +171,9 @@ fn main() {
                             100.0 * (b.roughness / t.roughness - 1.0),
                         );
                     }
+                    if args.diagnose {
+                        diagnose(&cap, &integ, &s, &est.brdf);
+                    }
                     results[si].push((b, t, cap.half, ms));
                 }
                 Err(e) => println!("{name:<34} {:<16} failed: {e}", label(method, speed)),
@@ -149,6 +184,9 @@ fn main() {
     println!("{:<16} {:<9} {:>8}  summary", "setting", "half", "mean ms");
     for (si, &(method, speed)) in args.settings.iter().enumerate() {
         for (half, name) in [(None, "all"), (Some(Half::Tuned), "tuned"), (Some(Half::HeldOut), "held-out")] {
+            if args.tuned_only && half == Some(Half::HeldOut) {
+                continue;
+            }
             let rows: Vec<_> = results[si].iter().filter(|r| half.is_none_or(|h| r.2 == h)).collect();
             if rows.is_empty() {
                 continue;

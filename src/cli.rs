@@ -279,7 +279,7 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
     let mut est = estimate::estimate(&photo, &mask, frontal, &integrator, &settings, &inputs.photo)?;
     est.timings_ms.insert("read".into(), read_ms);
     let t = std::time::Instant::now();
-    let size = package::preview_size(&mask, 512);
+    let size = package::preview_size(&mask, package::PREVIEW_MAX_PX);
     let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
     est.timings_ms.insert("preview".into(), t.elapsed().as_secs_f64() * 1e3);
     let wb = WhiteBalance { source: "none", gains: [1.0; 3] };
@@ -291,13 +291,14 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
     let b = &est.brdf;
     let nw = json.diagnostics.warnings.len();
     println!(
-        "{}: diffuse_albedo [{:.4}, {:.4}, {:.4}] specular_albedo {:.4} roughness {:.4} ({:?}, {} ms, {} warning{}) -> {}",
+        "{}: diffuse_albedo [{:.4}, {:.4}, {:.4}] specular_albedo {:.4} roughness {:.4}{} ({:?}, {} ms, {} warning{}) -> {}",
         inputs.name,
         b.diffuse_albedo[0],
         b.diffuse_albedo[1],
         b.diffuse_albedo[2],
         b.specular_albedo,
         b.roughness,
+        est.uncertainty.as_ref().map(|u| format!(" ({u})")).unwrap_or_default(),
         a.method,
         est.timings_ms.get("total").copied().unwrap_or(0.0).round(),
         nw,
@@ -324,13 +325,14 @@ fn run_process(a: ProcessArgs) -> Result<()> {
         Ok(r) => {
             let b = &r.brdf;
             println!(
-                "{}: diffuse_albedo [{:.4}, {:.4}, {:.4}] specular_albedo {:.4} roughness {:.4} (white balance {} [{:.3}, {:.3}, {:.3}], {} ms, {} warning{}) -> {}",
+                "{}: diffuse_albedo [{:.4}, {:.4}, {:.4}] specular_albedo {:.4} roughness {:.4}{} (white balance {} [{:.3}, {:.3}, {:.3}], {} ms, {} warning{}) -> {}",
                 r.name,
                 b.diffuse_albedo[0],
                 b.diffuse_albedo[1],
                 b.diffuse_albedo[2],
                 b.specular_albedo,
                 b.roughness,
+                r.uncertainty.as_ref().map(|u| format!(" ({u})")).unwrap_or_default(),
                 r.white_balance.source,
                 r.white_balance.gains[0],
                 r.white_balance.gains[1],

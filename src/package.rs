@@ -27,6 +27,9 @@ pub struct MaterialJson<'a> {
     pub white_balance: WhiteBalance,
     /// Loss curve, warnings and the estimator's state.
     pub diagnostics: Diagnostics<'a>,
+    /// 90 % intervals of the brdf's parameters (absent for the paper method).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<&'a crate::estimate::uncertainty::Uncertainty>,
     /// Milliseconds per stage.
     pub timings_ms: BTreeMap<String, f64>,
     /// Every setting the estimator ran with (the paper's open choices included).
@@ -94,6 +97,10 @@ impl Software {
     }
 }
 
+/// Largest side of the preview sphere (sphere.exr, preview.png), pixels: rendering it costs as
+/// much as the estimate beyond this.
+pub const PREVIEW_MAX_PX: usize = 256;
+
 /// Side of the preview sphere: the mask's bounding-box height, within `[64, max]` pixels.
 pub fn preview_size(mask: &Mask, max: usize) -> usize {
     mask.bounding_box().map(|(_, _, _, h)| h).unwrap_or(256).clamp(64, max.max(64))
@@ -124,6 +131,7 @@ impl<'a> MaterialJson<'a> {
                 noise_sqrt: est.noise_sqrt,
                 photo_pixels: est.photo_pixels,
             },
+            uncertainty: est.uncertainty.as_ref(),
             timings_ms: est.timings_ms.clone(),
             estimator: settings,
             software: Software::this(),

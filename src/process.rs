@@ -37,9 +37,6 @@ use crate::render::Integrator;
 /// Schema identifier of error.json.
 pub const ERROR_SCHEMA: &str = "swatch.error/1";
 
-/// Largest side of the preview sphere, pixels.
-const PREVIEW_MAX_PX: usize = 256;
-
 /// Pixels of context kept around the region of interest when the exemplar is cropped.
 const CROP_MARGIN: usize = 8;
 
@@ -91,6 +88,8 @@ pub struct ProcessReport {
     pub package: PathBuf,
     /// The estimate.
     pub brdf: crate::brdf::Brdf,
+    /// The estimate's 90 % intervals.
+    pub uncertainty: Option<crate::estimate::uncertainty::Uncertainty>,
     /// White balance applied.
     pub white_balance: WhiteBalance,
     /// Every warning written to material.json.
@@ -423,7 +422,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
 
     // 8. Write the package.
     let t = Instant::now();
-    let size = package::preview_size(&prepared.mask, PREVIEW_MAX_PX);
+    let size = package::preview_size(&prepared.mask, package::PREVIEW_MAX_PX);
     let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
     timings.insert("preview".to_string(), ms_since(t));
     let t = Instant::now();
@@ -457,7 +456,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     })
     .stage("write")?;
     timings.insert("write".to_string(), ms_since(t));
-    Ok(ProcessReport { name: name.to_string(), package: dest.to_path_buf(), brdf: est.brdf, white_balance, warnings: all_warnings, timings_ms: timings })
+    Ok(ProcessReport { name: name.to_string(), package: dest.to_path_buf(), brdf: est.brdf, uncertainty: est.uncertainty.clone(), white_balance, warnings: all_warnings, timings_ms: timings })
 }
 
 /// The `mesostructure` block of material.json: what was synthesised and how well, or why not.

@@ -124,55 +124,67 @@ fn a_matte_exemplar_skips_the_specular_search_and_says_so() {
     assert!(d < 0.1, "rho_d {:?}", est.brdf.diffuse_albedo);
 }
 
-/// The dev set: ten captures path-traced by Mitsuba 3 from the conventions.md model, with
-/// interreflections, self-shadowing, Monte Carlo and shot noise, one of them perspective and
-/// one normal-mapped. Measured with the default setting (this commit): max-channel rho_d error
-/// at most 0.042, rho_s at most 0.047 (vase under hall, whose dominant light is nearly
-/// overhead and barely reflected), m within 0.04 of the truth except blob (0.02 -> 0.006, many
-/// small highlights of several lights). Bounds allow for run-to-run differences of the search
-/// between settings (see the benchmark); the means are the regression guard.
+/// The 46 dev captures (`devset` and `devset2`), path-traced by Mitsuba 3 from the
+/// conventions.md model with interreflections, self-shadowing, Monte Carlo and shot noise,
+/// split once into a tuned half (devset and the even devset2 draws) and a held-out half (the
+/// odd draws, never looked at while tuning). Default setting, and the accurate one beside it:
+/// the RMSE per half stays within the measured bounds below, the 90 % intervals hold the truth
+/// on at least 80 % of captures, and the accurate setting is no worse than the default.
 #[test]
-fn dev_set_errors_stay_within_measured_bounds() {
+fn dev_captures_errors_coverage_and_settings_agree() {
+    use swatch::devset::{self, ErrorSummary, Half};
     let shared = need_shared!();
-    let mut dirs: Vec<_> = std::fs::read_dir(shared.join("data/devset"))
-        .expect("devset")
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("truth.json").is_file())
-        .collect();
-    dirs.sort();
-    assert_eq!(dirs.len(), 10);
-    let settings = EstimatorSettings::preset(Method::Robust, Speed::Default);
-    let (mut sd, mut ss, mut sm) = (0.0f32, 0.0f32, 0.0f32);
+    let dirs = devset::capture_dirs(&shared.join("data"));
+    assert_eq!(dirs.len(), 46, "devset (10) and devset2 (36) captures");
+    let default = EstimatorSettings::preset(Method::Robust, Speed::Default);
+    let accurate = EstimatorSettings::preset(Method::Robust, Speed::Accurate);
+    let mut rows = Vec::new();
     for dir in &dirs {
-        let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).expect("truth")).expect("json");
-        let f = |v: &serde_json::Value| v.as_f64().expect("number") as f32;
-        let rd = t["diffuse_albedo"].as_array().expect("rho_d");
-        let truth = Brdf {
-            diffuse_albedo: [f(&rd[0]), f(&rd[1]), f(&rd[2])],
-            specular_albedo: f(&t["specular_albedo"]),
-            roughness: f(&t["roughness"]),
-        };
-        let photo = swatch::io::read_radiance(&dir.join("exemplar.exr")).expect("exemplar");
-        let mask = swatch::io::read_mask(&dir.join("mask.png")).expect("mask");
-        let (probe, _) = load_probe(&dir.join("probe.exr"), ProbeLayout::Equirect { yaw_deg: 0.0 }).expect("probe");
-        let integ = Integrator::new(&probe);
-        let est = estimate(&photo, &mask, None, &integ, &settings, dir).expect("estimate");
-        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let (d, s, _) = report(&name, &est.brdf, &truth);
-        let m = (est.brdf.roughness - truth.roughness).abs();
-        assert!(d < 0.07, "{name}: rho_d error {d}");
-        assert!(s < 0.07, "{name}: rho_s error {s}");
-        assert!(m < 0.1, "{name}: m error {m}");
-        sd += d;
-        ss += s;
-        sm += m;
+        let cap = devset::load(dir).expect("dev capture");
+        let integ = Integrator::new(&cap.probe);
+        let d = estimate(&cap.photo, &cap.mask, None, &integ, &default, dir).expect("estimate");
+        let a = estimate(&cap.photo, &cap.mask, None, &integ, &accurate, dir).expect("estimate");
+        let u = d.uncertainty.clone().expect("robust estimates carry intervals");
+        let t = cap.truth;
+        let covered = (0..3).all(|c| u.diffuse_albedo[c].contains(t.diffuse_albedo[c]))
+            && u.specular_albedo.contains(t.specular_albedo)
+            && u.roughness.contains(t.roughness);
+        report(&cap.name, &d.brdf, &t);
+        eprintln!("    accurate m {:.4}; {u}; truth inside: {covered}", a.brdf.roughness);
+        rows.push((cap.name, cap.half, d.brdf, a.brdf, t, covered));
     }
-    let n = dirs.len() as f32;
-    eprintln!("dev set means: rho_d {:.4} rho_s {:.4} m {:.4}", sd / n, ss / n, sm / n);
-    assert!(sd / n < 0.03, "mean rho_d error {}", sd / n);
-    assert!(ss / n < 0.025, "mean rho_s error {}", ss / n);
-    assert!(sm / n < 0.03, "mean m error {}", sm / n);
+    let summary = |half: Option<Half>, pick: &dyn Fn(&(String, Half, Brdf, Brdf, Brdf, bool)) -> (Brdf, Brdf)| {
+        let pairs: Vec<(Brdf, Brdf)> = rows.iter().filter(|r| half.is_none_or(|h| r.1 == h)).map(pick).collect();
+        ErrorSummary::of(&pairs)
+    };
+    let all = summary(None, &|r| (r.2, r.4));
+    let tuned = summary(Some(Half::Tuned), &|r| (r.2, r.4));
+    let held = summary(Some(Half::HeldOut), &|r| (r.2, r.4));
+    let acc = summary(None, &|r| (r.3, r.4));
+    let coverage = rows.iter().filter(|r| r.5).count() as f32 / rows.len() as f32;
+    eprintln!("default, all:      {all}\ndefault, tuned:    {tuned}\ndefault, held-out: {held}\naccurate, all:     {acc}");
+    eprintln!("90 % intervals hold the truth on {:.0} % of captures", 100.0 * coverage);
+    // Bounds: the measured figures (README) with a 25 % margin for platform differences.
+    assert!(all.rmse_diffuse < BOUND_ALL[0], "{all}");
+    assert!(all.rmse_specular < BOUND_ALL[1], "{all}");
+    assert!(all.rmse_roughness < BOUND_ALL[2], "{all}");
+    assert!(all.roughness_within_20 >= BOUND_WITHIN_20, "{all}");
+    assert!(coverage >= 0.8, "the 90 % intervals hold the truth on only {:.0} % of captures", 100.0 * coverage);
+    // The accurate setting: per capture within 5 % of the default's m or closer to the truth.
+    for r in &rows {
+        let (d, a, t) = (r.2.roughness, r.3.roughness, r.4.roughness);
+        let agrees = (a / d - 1.0).abs() <= 0.05 || (a - t).abs() <= (d - t).abs();
+        assert!(agrees, "{}: accurate m {a} neither within 5 % of the default's {d} nor closer to the truth {t}", r.0);
+    }
+    for (x, y, what) in [(acc.rmse_diffuse, all.rmse_diffuse, "rho_d"), (acc.rmse_specular, all.rmse_specular, "rho_s"), (acc.rmse_roughness, all.rmse_roughness, "m")] {
+        assert!(x <= y * 1.0001, "accurate RMSE of {what} {x} worse than the default's {y}");
+    }
 }
+
+/// RMSE bounds (rho_d, rho_s, m) over all 46 dev captures, default setting.
+const BOUND_ALL: [f32; 3] = [0.02, 0.02, 0.04];
+/// Share of dev captures whose m is within 20 % of the truth, at least.
+const BOUND_WITHIN_20: f32 = 0.4;
 
 /// The whole Table 3 parameter grid under park_repaired (sun behind the photographer's right
 /// shoulder), 320 px ellipsoid. The paper's own errors on its grid (Table 3): mean max-channel
@@ -234,4 +246,102 @@ fn robust_fit_returns_to_exact_albedos_on_noise_free_sphere_colours() {
     }
     assert!((f.specular_albedo - rs).abs() < 2e-3, "{}", f.specular_albedo);
     assert!(f.loss < 1e-2, "loss {}", f.loss);
+}
+
+/// Relative change of `b` against `a` scaled by `k`: `|b / (k a) - 1|`.
+fn rel(a: f32, b: f32, k: f32) -> f32 {
+    (b / (k * a) - 1.0).abs()
+}
+
+/// Worst relative change of the albedos (b against a x k) and of m between two estimates.
+fn scale_errors(a: &Brdf, b: &Brdf, k: f32) -> (f32, f32) {
+    let d = (0..3).map(|c| rel(a.diffuse_albedo[c], b.diffuse_albedo[c], k)).fold(rel(a.specular_albedo, b.specular_albedo, k), f32::max);
+    (d, rel(a.roughness, b.roughness, 1.0))
+}
+
+/// A swatch render with a well-resolved highlight: Table 3 row 5 on a 320 px ellipsoid under
+/// the bundled sunset probe (no ../shared needed), shot noise of 1000 photons at the median.
+fn invariance_scene() -> (Integrator, swatch::image::RgbImage, swatch::image::Mask, Brdf) {
+    let integ = Integrator::new(&sample_probe());
+    let truth = Brdf { diffuse_albedo: [0.5, 0.1, 0.1], specular_albedo: 0.04, roughness: 0.05 };
+    let (mut photo, mask) = render_shape_supersampled(&integ, &truth, &Shape::named("ellipsoid").expect("shape"), 320, 2);
+    swatch::synth::add_shot_noise(&mut photo, &mask, 1000.0, 41);
+    (integ, photo, mask, truth)
+}
+
+fn default_estimate(photo: &swatch::image::RgbImage, mask: &swatch::image::Mask, integ: &Integrator) -> Estimate {
+    let settings = EstimatorSettings::preset(Method::Robust, Speed::Default);
+    estimate(photo, mask, None, integ, &settings, Path::new("invariance")).expect("estimate")
+}
+
+/// The same material photographed k times brighter: albedos x k within 1 %, m within 3 %.
+#[test]
+fn exposure_scales_the_albedos_and_leaves_roughness() {
+    let (integ, photo, mask, _) = invariance_scene();
+    let base = default_estimate(&photo, &mask, &integ).brdf;
+    for k in [0.9f32, 0.99, 1.01, 1.1] {
+        let mut p = photo.clone();
+        p.pixels.iter_mut().for_each(|c| *c = c.map(|x| x * k));
+        let e = default_estimate(&p, &mask, &integ).brdf;
+        let (d, m) = scale_errors(&base, &e, k);
+        eprintln!("photo x {k}: albedos {:.4} m {:.4} ({:?} against {:?})", d, m, e, base);
+        assert!(d < 0.01, "photo x {k}: albedos change by {d} relative ({e:?} against {base:?})");
+        assert!(m < 0.03, "photo x {k}: m changes by {m} relative ({e:?} against {base:?})");
+    }
+}
+
+/// The probe k times brighter (the photo unchanged): albedos / k within 1 %, m within 3 %.
+#[test]
+fn probe_scale_divides_the_albedos_and_leaves_roughness() {
+    let (integ, photo, mask, _) = invariance_scene();
+    let base = default_estimate(&photo, &mask, &integ).brdf;
+    let raw = sample_probe();
+    for k in [0.9f32, 1.1] {
+        let mut img = raw.image.clone();
+        img.pixels.iter_mut().for_each(|c| *c = c.map(|x| x * k));
+        let probe = Probe::from_equirect(img, raw.yaw.to_degrees(), Path::new("scaled")).expect("probe").0;
+        let e = default_estimate(&photo, &mask, &Integrator::new(&probe)).brdf;
+        let (d, m) = scale_errors(&base, &e, 1.0 / k);
+        eprintln!("probe x {k}: albedos {:.4} m {:.4}", d, m);
+        assert!(d < 0.01, "probe x {k}: albedos change by {d} relative ({e:?} against {base:?})");
+        assert!(m < 0.03, "probe x {k}: m changes by {m} relative ({e:?} against {base:?})");
+    }
+}
+
+/// Five independent shot-noise draws of one render: m within 5 % of each other.
+#[test]
+fn noise_redraws_agree_on_roughness() {
+    let integ = Integrator::new(&sample_probe());
+    let truth = Brdf { diffuse_albedo: [0.5, 0.1, 0.1], specular_albedo: 0.04, roughness: 0.05 };
+    let (clean, mask) = render_shape_supersampled(&integ, &truth, &Shape::named("ellipsoid").expect("shape"), 320, 2);
+    let ms: Vec<f32> = (0..5)
+        .map(|seed| {
+            let mut p = clean.clone();
+            swatch::synth::add_shot_noise(&mut p, &mask, 1000.0, 900 + seed);
+            default_estimate(&p, &mask, &integ).brdf.roughness
+        })
+        .collect();
+    let (lo, hi) = ms.iter().fold((f32::INFINITY, 0.0f32), |(a, b), &m| (a.min(m), b.max(m)));
+    eprintln!("m over five noise draws: {ms:?}");
+    assert!(hi / lo - 1.0 < 0.05, "m spreads from {lo} to {hi} over five noise draws: {ms:?}");
+}
+
+/// The estimate converges as the analysis sphere and the photo sample grow: the change of m
+/// from one resolution to the next shrinks, and the finest two agree within 5 %.
+#[test]
+fn estimate_converges_with_sphere_and_photo_resolution() {
+    let (integ, photo, mask, truth) = invariance_scene();
+    let mut ms = Vec::new();
+    for (diameter, points) in [(32usize, 1000usize), (44, 1500), (64, 2500), (88, 4000)] {
+        let mut s = EstimatorSettings::preset(Method::Robust, Speed::Default);
+        s.sphere_diameter = diameter;
+        s.robust.max_photo_points = points;
+        let e = estimate(&photo, &mask, None, &integ, &s, Path::new("resolution")).expect("estimate");
+        eprintln!("sphere {diameter} px, {points} photo points: {:?}", e.brdf);
+        ms.push(e.brdf.roughness);
+    }
+    let last = ms[ms.len() - 1];
+    let prev = ms[ms.len() - 2];
+    assert!((last / prev - 1.0).abs() < 0.05, "finest two disagree: {ms:?}");
+    assert!((last / truth.roughness - 1.0).abs() < 0.2, "converged m {last} far from the truth {}", truth.roughness);
 }

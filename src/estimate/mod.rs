@@ -6,6 +6,8 @@ pub mod init;
 pub mod paper;
 pub mod prepare;
 pub mod robust;
+pub mod search;
+pub mod uncertainty;
 pub mod warnings;
 
 use crate::brdf::Brdf;
@@ -68,13 +70,13 @@ pub struct EstimatorSettings {
 impl EstimatorSettings {
     /// Settings of a speed preset for `method`.
     pub fn preset(method: Method, speed: Speed) -> Self {
-        let (sphere_diameter, roughness_grid, refine, photo_points, anchor_starts) = match speed {
-            Speed::Fast => (32, 7, 3, 1000, 2),
-            Speed::Default => (44, 9, 5, 1500, 4),
-            Speed::Accurate => (80, 16, 8, 4000, 8),
+        let (sphere_diameter, roughness_grid, final_step, photo_points, anchor_starts) = match speed {
+            Speed::Fast => (32, 9, 0.008, 600, 1),
+            Speed::Default => (44, 13, 0.004, 1000, 1),
+            Speed::Accurate => (80, 21, 0.002, 4000, 3),
         };
         let robust = RobustParams {
-            refine_evaluations: refine,
+            final_step,
             max_photo_points: photo_points,
             anchor_starts,
             ..RobustParams::default()
@@ -144,6 +146,8 @@ pub struct Estimate {
     pub photo_pixels: usize,
     /// Milliseconds per step.
     pub timings_ms: BTreeMap<String, f64>,
+    /// 90 % intervals of the parameters (robust method only: calibrated for its loss).
+    pub uncertainty: Option<uncertainty::Uncertainty>,
 }
 
 /// `n` log-spaced roughness values covering [0.005, 0.3].
@@ -207,7 +211,7 @@ pub fn estimate_prepared(
     warnings.extend(warnings::probe_warnings(integrator));
     let grid = roughness_grid(settings.roughness_grid);
     let t = Instant::now();
-    let (fits, highlight) = match settings.method {
+    let (fits, highlight, chosen) = match settings.method {
         Method::Robust => robust_search(prepared, integrator, &sphere, &base_cd, &grid, diffuse_init, settings, &mut timings),
         Method::Paper => {
             let bases: Vec<_> = grid.par_iter().map(|&m| specular_basis(integrator, &sphere.normals, m)).collect();
@@ -216,7 +220,7 @@ pub fn estimate_prepared(
             let r = paper::estimate_paper(&prepared.pixels, &base_cd, &bases, diffuse_init, &settings.paper)
                 .map_err(|e| Error::Usage(format!("paper estimator: {e}")))?;
             timings.insert("fit".into(), ms_since(t));
-            let fits = r
+            let fits: Vec<FitSample> = r
                 .per_roughness
                 .iter()
                 .map(|f| FitSample {
@@ -227,7 +231,8 @@ pub fn estimate_prepared(
                     iterations: f.alternations,
                 })
                 .collect();
-            (fits, true)
+            let chosen = (0..fits.len()).min_by(|&a, &b| fits[a].loss.total_cmp(&fits[b].loss)).unwrap_or(0);
+            (fits, true, chosen)
         }
     };
     timings.insert("search".into(), ms_since(t));
@@ -239,11 +244,15 @@ pub fn estimate_prepared(
                 .into(),
         );
     }
-    let best = fits
-        .iter()
-        .min_by(|a, b| a.loss.total_cmp(&b.loss))
-        .copied()
-        .ok_or_else(|| Error::Usage("the roughness search evaluated nothing".into()))?;
+    let best = fits.get(chosen).copied().ok_or_else(|| Error::Usage("the roughness search evaluated nothing".into()))?;
+    let uncertainty = match (settings.method, highlight) {
+        (Method::Robust, true) => uncertainty::from_profile(&fits, ROUGHNESS_RANGE),
+        (Method::Robust, false) => Some(uncertainty::diffuse_only(&best, ROUGHNESS_RANGE)),
+        (Method::Paper, _) => None,
+    };
+    if let (Some(u), true) = (&uncertainty, highlight) {
+        warnings.extend(uncertainty::warnings(u, ROUGHNESS_RANGE));
+    }
     let mut profile_loss: Vec<[f32; 2]> = fits.iter().map(|f| [f.roughness, f.loss]).collect();
     profile_loss.sort_by(|a, b| a[0].total_cmp(&b[0]));
     let brdf = Brdf {
@@ -264,6 +273,7 @@ pub fn estimate_prepared(
         noise_sqrt: prepared.noise_sqrt,
         photo_pixels: prepared.pixels.len(),
         timings_ms: timings,
+        uncertainty,
     })
 }
 
@@ -297,21 +307,24 @@ pub const HIGHLIGHT_FRACTION: f32 = 0.002;
 /// See [`HIGHLIGHT_FRACTION`].
 pub const HIGHLIGHT_SIGMAS: f32 = 4.0;
 
-/// Roughness values (nearest grid value) where several starts are fitted in full.
+/// Roughness values (nearest grid value) where the search starts from a coarse albedo scan.
 pub const ANCHOR_ROUGHNESS: [f32; 3] = [0.01, 0.04, 0.15];
-/// Specular albedos of the anchor starts.
-pub const START_SPECULAR_ANCHOR: [f32; 2] = [0.02, 0.08];
-/// Sweeps of restarting fits from their neighbours' solutions, at most.
-pub const PROPAGATION_SWEEPS: usize = 12;
-/// Diffuse-albedo scales (of the diffuse-only fit) among the starts of each roughness fit.
-pub const START_DIFFUSE_SCALES: [f32; 3] = [0.8, 0.9, 1.0];
-/// Specular albedos among the starts of each roughness fit.
-pub const START_SPECULAR: [f32; 4] = [0.01, 0.03, 0.06, 0.12];
-
 /// Scales of the initial diffuse albedo tried before the diffuse-only fit.
 pub const DIFFUSE_SCALE_RANGE: (f32, f32) = (0.2, 2.0);
 /// Number of scales tried (log-spaced).
 pub const DIFFUSE_SCALE_STEPS: usize = 16;
+/// First pattern-search step (log albedo) of a fit warm-started from a neighbour's solution.
+pub const WARM_STEP: f32 = 0.03;
+/// Final pattern-search step (log albedo) of the sweep along the grid, before polishing.
+pub const SWEEP_FINAL_STEP: f32 = 0.02;
+/// Rounds of restarting grid fits from their neighbours' solutions, at most.
+pub const PROPAGATION_SWEEPS: usize = 3;
+/// Grid points either side of the profile's minimum that propagation revisits.
+pub const PROPAGATION_WINDOW: usize = 3;
+/// First pattern-search step of the refit at the profile's vertex.
+pub const REFINE_STEP: f32 = 0.02;
+/// First pattern-search step of a fit from a coarse scan or the diffuse initialisation.
+pub const COLD_STEP: f32 = 0.1;
 
 #[allow(clippy::too_many_arguments)]
 fn robust_search(
@@ -323,148 +336,170 @@ fn robust_search(
     diffuse_init: [f32; 3],
     settings: &EstimatorSettings,
     timings: &mut BTreeMap<String, f64>,
-) -> (Vec<FitSample>, bool) {
+) -> (Vec<FitSample>, bool, usize) {
+    use search::{fit_albedos, parabola_vertex, scan_starts, AlbedoFit, PatternSearch};
     let params = &settings.robust;
     let cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, params.max_photo_points);
-    let init = |rho_d: [f32; 3], rho_s: f32| Vec4::new(rho_d[0], rho_d[1], rho_d[2], rho_s);
-    let theta_of = |f: &FitSample| Vec4::new(f.diffuse_albedo[0], f.diffuse_albedo[1], f.diffuse_albedo[2], f.specular_albedo);
+    let pattern = |initial_step: f32| PatternSearch { initial_step, final_step: params.final_step, max_evaluations: params.max_evaluations };
+    let sample = |m: f32, f: &AlbedoFit| FitSample {
+        roughness: m,
+        diffuse_albedo: [f.theta.x, f.theta.y, f.theta.z],
+        specular_albedo: f.theta.w,
+        loss: f.loss,
+        iterations: f.evaluations,
+    };
 
     // Model only what the scene needs: a diffuse-only fit first; no specular search unless the
     // photo is brighter than that fit can explain.
     let t = Instant::now();
     let lambert = SphereSamples::lambertian(sphere, base_cd, params);
-    // The initialisation's brightness is unreliable (the photo's normals are unknown), and the
-    // fit is local: scan the albedo's scale first, keeping its colour.
+    // The initialisation's brightness is unreliable (the photo's normals are unknown): scan the
+    // albedo's scale first, keeping its colour.
     let scan_start = (0..DIFFUSE_SCALE_STEPS)
         .map(|i| {
             let s = DIFFUSE_SCALE_RANGE.0 * (DIFFUSE_SCALE_RANGE.1 / DIFFUSE_SCALE_RANGE.0).powf(i as f32 / (DIFFUSE_SCALE_STEPS - 1) as f32);
-            init(diffuse_init.map(|x| (x * s).min(1.0)), 0.0)
+            Vec4::new(diffuse_init[0] * s, diffuse_init[1] * s, diffuse_init[2] * s, 0.0).min(Vec4::ONE)
         })
         .map(|th| (robust::loss_at(&cloud, &lambert, th, params).0, th))
         .min_by(|a, b| a.0.total_cmp(&b.0))
         .map(|(_, th)| th)
-        .unwrap_or(init(diffuse_init, 0.0));
-    let diffuse_fit = robust::fit(&cloud, &lambert, scan_start, 0.0, params);
-    let d = diffuse_fit.diffuse_albedo;
+        .unwrap_or(Vec4::new(diffuse_init[0], diffuse_init[1], diffuse_init[2], 0.0));
+    let diffuse_fit = fit_albedos(&cloud, &lambert, scan_start, 0.0, &pattern(COLD_STEP), params);
+    let d = [diffuse_fit.theta.x, diffuse_fit.theta.y, diffuse_fit.theta.z];
     let excess = robust::bright_excess(&cloud, &lambert, Vec4::new(d[0], d[1], d[2], 0.0), HIGHLIGHT_SIGMAS);
     timings.insert("highlight_check".into(), ms_since(t));
     if excess < HIGHLIGHT_FRACTION {
-        let fit = FitSample { roughness: ROUGHNESS_RANGE.1, specular_albedo: 0.0, ..diffuse_fit };
-        return (vec![fit], false);
+        let fit = FitSample { specular_albedo: 0.0, ..sample(ROUGHNESS_RANGE.1, &diffuse_fit) };
+        return (vec![fit], false, 0);
     }
 
     let t = Instant::now();
-    // Starts for a fit at one roughness: a small set scored by the loss alone (cheap), the
-    // best one kept. The diffuse-only fit absorbed some specular, so its albedo may be high.
-    let scored_start = |samples: &SphereSamples| -> Vec4 {
-        let mut best = (f32::INFINITY, init(d, 0.04));
-        for &scale in &START_DIFFUSE_SCALES {
-            for &rho_s in &START_SPECULAR {
-                let th = init(d.map(|x| x * scale), rho_s);
-                let l = robust::loss_at(&cloud, samples, th, params).0;
-                if l < best.0 {
-                    best = (l, th);
-                }
-            }
-        }
-        best.1
-    };
-    let render_fit = |m: f32, from: Option<Vec4>| -> FitSample {
-        let samples = SphereSamples::render(integrator, sphere, base_cd, m, params);
-        let s0 = from.unwrap_or_else(|| scored_start(&samples));
-        robust::fit(&cloud, &samples, s0, 1.0, params)
-    };
     let grid_samples: Vec<SphereSamples> =
         grid.par_iter().map(|&m| SphereSamples::render(integrator, sphere, base_cd, m, params)).collect();
-    let mut fits: Vec<FitSample> =
-        grid_samples.par_iter().map(|s| robust::fit(&cloud, s, scored_start(s), 1.0, params)).collect();
-    // At a few anchor roughness values, fit from several starts in full (the loss at a start
-    // is a poor guide to its basin); the propagation below carries the winners along the grid.
-    let anchors: Vec<usize> = ANCHOR_ROUGHNESS
+    timings.insert("render".into(), ms_since(t));
+    let t = Instant::now();
+    // Anchors: a coarse (diffuse scale, rho_s) scan, its best starts fitted in full.
+    let mut anchors: Vec<usize> = ANCHOR_ROUGHNESS
         .iter()
         .map(|&a| (0..grid.len()).min_by(|&i, &j| (grid[i] / a).ln().abs().total_cmp(&(grid[j] / a).ln().abs())).unwrap_or(0))
         .collect();
-    let jobs: Vec<(usize, Vec4)> = anchors
-        .iter()
-        .flat_map(|&k| {
-            [d, diffuse_init, d.map(|x| 0.7 * x), diffuse_init.map(|x| 0.7 * x)]
+    anchors.dedup();
+    let anchor_fits: Vec<AlbedoFit> = anchors
+        .par_iter()
+        .map(|&k| {
+            scan_starts(&cloud, &grid_samples[k], d, params.anchor_starts, params)
                 .into_iter()
-                .flat_map(move |rd| START_SPECULAR_ANCHOR.into_iter().map(move |rs| (k, init(rd, rs))))
-                .take(params.anchor_starts.max(1))
+                .map(|(_, th)| fit_albedos(&cloud, &grid_samples[k], th, 1.0, &pattern(COLD_STEP), params))
+                .min_by(|a, b| a.loss.total_cmp(&b.loss))
+                .expect("at least one start")
         })
         .collect();
-    let anchor_fits: Vec<(usize, FitSample)> =
-        jobs.par_iter().map(|&(k, th)| (k, robust::fit(&cloud, &grid_samples[k], th, 1.0, params))).collect();
-    for (k, f) in anchor_fits {
-        if f.loss < fits[k].loss {
-            fits[k] = FitSample { iterations: fits[k].iterations + f.iterations, ..f };
-        } else {
-            fits[k].iterations += f.iterations;
+    // Continuation along the grid outward from the best anchor, both ways: each roughness
+    // starts from the best of its neighbour's solution and the anchors' solutions, at a coarse
+    // tolerance; the lowest points of the profile are then polished.
+    let coarse = PatternSearch { final_step: SWEEP_FINAL_STEP.max(params.final_step), ..pattern(WARM_STEP) };
+    let start_for = |k: usize, previous: Option<Vec4>| -> Vec4 {
+        anchor_fits
+            .iter()
+            .map(|f| f.theta)
+            .chain(previous)
+            .map(|th| (robust::loss_at(&cloud, &grid_samples[k], th, params).0, th))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, th)| th)
+            .unwrap_or(Vec4::new(d[0], d[1], d[2], 0.04))
+    };
+    let sweep = |order: Vec<usize>| -> Vec<(usize, AlbedoFit)> {
+        let mut out = Vec::with_capacity(order.len());
+        let mut previous: Option<Vec4> = None;
+        for k in order {
+            let f = fit_albedos(&cloud, &grid_samples[k], start_for(k, previous), 1.0, &coarse, params);
+            previous = Some(f.theta);
+            out.push((k, f));
         }
+        out
+    };
+    let n = grid.len();
+    let a0 = (0..anchors.len()).min_by(|&i, &j| anchor_fits[i].loss.total_cmp(&anchor_fits[j].loss)).map(|i| anchors[i]).unwrap_or(0);
+    let (up, down) = rayon::join(|| sweep((a0..n).collect()), || sweep((0..a0).rev().collect()));
+    let mut best: Vec<Option<AlbedoFit>> = vec![None; n];
+    let mut spent = vec![0usize; n];
+    for (k, f) in up.into_iter().chain(down) {
+        spent[k] += f.evaluations;
+        best[k] = Some(f);
     }
-    // Neighbouring roughness values have nearby albedos: a fit stuck in a poor basin is
-    // restarted from a neighbour's solution when that scores better, until nothing improves.
+    // A fit stuck in a poorer basin than its neighbour's is restarted from the neighbour's
+    // solution, until no neighbour helps: the profile becomes the lower envelope of the basins,
+    // whichever anchor the sweep came from.
     for _ in 0..PROPAGATION_SWEEPS {
-        let improved: Vec<Option<FitSample>> = (0..fits.len())
+        // Only around the profile's minimum, where the estimate and its interval are read.
+        let loss_of = |k: usize| best[k].map_or(f32::INFINITY, |f| f.loss);
+        let k0 = (0..n).min_by(|&a, &b| loss_of(a).total_cmp(&loss_of(b))).unwrap_or(0);
+        let window = k0.saturating_sub(PROPAGATION_WINDOW)..(k0 + PROPAGATION_WINDOW + 1).min(n);
+        let improved: Vec<(usize, AlbedoFit)> = window
             .into_par_iter()
-            .map(|k| {
-                let own = fits[k].loss;
-                let cands = [k.checked_sub(1), (k + 1 < fits.len()).then_some(k + 1)];
-                let best = cands
-                    .iter()
+            .filter_map(|k| {
+                let own = best[k]?;
+                let (l, th) = [k.checked_sub(1), (k + 1 < n).then_some(k + 1)]
+                    .into_iter()
                     .flatten()
-                    .map(|&j| {
-                        let th = theta_of(&fits[j]);
-                        (robust::loss_at(&cloud, &grid_samples[k], th, params).0, th)
-                    })
-                    .filter(|(l, _)| *l < own)
+                    .filter_map(|j| best[j])
+                    .map(|f| (robust::loss_at(&cloud, &grid_samples[k], f.theta, params).0, f.theta))
                     .min_by(|a, b| a.0.total_cmp(&b.0))?;
-                let f = robust::fit(&cloud, &grid_samples[k], best.1, 1.0, params);
-                (f.loss < own).then_some(f)
+                if l >= own.loss {
+                    return None;
+                }
+                let f = fit_albedos(&cloud, &grid_samples[k], th, 1.0, &coarse, params);
+                (f.loss < own.loss).then_some((k, f))
             })
             .collect();
-        if improved.iter().all(Option::is_none) {
+        if improved.is_empty() {
             break;
         }
-        for (k, f) in improved.into_iter().enumerate() {
-            if let Some(f) = f {
-                fits[k] = FitSample { iterations: fits[k].iterations + f.iterations, ..f };
-            }
+        for (k, f) in improved {
+            spent[k] += f.evaluations;
+            best[k] = Some(f);
         }
     }
+    // Polish the lowest point and its neighbours at full tolerance.
+    let loss_of = |k: usize| best[k].map_or(f32::INFINITY, |f| f.loss);
+    let k0 = (0..n).min_by(|&a, &b| loss_of(a).total_cmp(&loss_of(b))).unwrap_or(0);
+    let polish: Vec<usize> = (k0.saturating_sub(1)..=(k0 + 1).min(n - 1)).collect();
+    let polished: Vec<(usize, AlbedoFit)> = polish
+        .par_iter()
+        .filter_map(|&k| best[k].map(|f| (k, fit_albedos(&cloud, &grid_samples[k], f.theta, 1.0, &pattern(WARM_STEP * 0.5), params))))
+        .collect();
+    for (k, f) in polished {
+        spent[k] += f.evaluations;
+        if best[k].is_none_or(|b| f.loss < b.loss) {
+            best[k] = Some(f);
+        }
+    }
+    let mut fits: Vec<FitSample> = (0..n)
+        .filter_map(|k| best[k].map(|f| FitSample { iterations: spent[k], ..sample(grid[k], &f) }))
+        .collect();
     timings.insert("grid".into(), ms_since(t));
 
-    // Golden-section refinement on log m between the best grid value's neighbours.
+    // m: the vertex of the parabola in log m through the lowest grid point and its neighbours,
+    // with the albedos refitted there (the sphere rendered at that m).
     let t = Instant::now();
+    // The estimate is that refitted point even where its loss is a little above a grid
+    // point's: choosing between them would make m jump.
     let k = (0..fits.len()).min_by(|&a, &b| fits[a].loss.total_cmp(&fits[b].loss)).unwrap_or(0);
-    let lo = grid[k.saturating_sub(1)].ln();
-    let hi = grid[(k + 1).min(grid.len() - 1)].ln();
-    let warm = theta_of(&fits[k]);
-    let phi = 0.618_034f32;
-    let (mut a, mut b) = (lo, hi);
-    let mut c = b - phi * (b - a);
-    let mut dd = a + phi * (b - a);
-    let mut fc = render_fit(c.exp(), Some(warm));
-    let mut fd = render_fit(dd.exp(), Some(warm));
-    fits.push(fc);
-    fits.push(fd);
-    for _ in 2..params.refine_evaluations {
-        if fc.loss < fd.loss {
-            b = dd;
-            dd = c;
-            fd = fc;
-            c = b - phi * (b - a);
-            fc = render_fit(c.exp(), Some(theta_of(&fd)));
-            fits.push(fc);
-        } else {
-            a = c;
-            c = dd;
-            fc = fd;
-            dd = a + phi * (b - a);
-            fd = render_fit(dd.exp(), Some(theta_of(&fc)));
-            fits.push(fd);
-        }
+    let mut chosen = k;
+    if k > 0 && k + 1 < fits.len() {
+        let x = [grid[k - 1].ln(), grid[k].ln(), grid[k + 1].ln()];
+        let v = parabola_vertex(x, [fits[k - 1].loss, fits[k].loss, fits[k + 1].loss]);
+        let m = v.exp();
+        // Start from the albedos interpolated in log m between the bracketing grid fits.
+        let (a, b) = if v < x[1] { (k - 1, k) } else { (k, k + 1) };
+        let w = ((v - grid[a].ln()) / (grid[b].ln() - grid[a].ln())).clamp(0.0, 1.0);
+        let theta = |f: &FitSample| Vec4::new(f.diffuse_albedo[0], f.diffuse_albedo[1], f.diffuse_albedo[2], f.specular_albedo);
+        let from = theta(&fits[a]) * (1.0 - w) + theta(&fits[b]) * w;
+        let samples = SphereSamples::render(integrator, sphere, base_cd, m, params);
+        let f = fit_albedos(&cloud, &samples, from, 1.0, &pattern(REFINE_STEP), params);
+        fits.push(sample(m, &f));
+        chosen = fits.len() - 1;
     }
     timings.insert("refine".into(), ms_since(t));
-    (fits, true)
+    (fits, true, chosen)
 }

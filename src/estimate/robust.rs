@@ -24,7 +24,7 @@ use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use kiddo::SquaredEuclidean;
 
 /// k-d tree over sqrt-radiance colours, items are u32 indices.
-type KdTree3 = ImmutableKdTree<f32, u32, 3, 32>;
+type KdTree3 = ImmutableKdTree<f32, u32, 3, 16>;
 use serde::{Deserialize, Serialize};
 
 /// Tuning of the robust estimator; recorded in material.json.
@@ -48,12 +48,13 @@ pub struct RobustParams {
     pub max_iterations: usize,
     /// Stop when no albedo moves by more than this.
     pub tolerance: f32,
-    /// Golden-section evaluations refining roughness between grid neighbours.
-    pub refine_evaluations: usize,
+    /// Pattern search over the albedos stops when its step (log units) falls below this.
+    pub final_step: f32,
+    /// Loss evaluations of one albedo fit, at most.
+    pub max_evaluations: usize,
     /// Samples of the highlight refinement patch per m along each axis (0 = none).
     pub highlight_patch: usize,
-    /// Starting albedos fitted in full at each anchor roughness (2, 4 or 8 of the set
-    /// {diffuse-only fit, paper's initialisation, each x0.7} x rho_s {0.02, 0.08}).
+    /// Best starts of the coarse (scale, rho_s) scan fitted in full at each anchor roughness.
     pub anchor_starts: usize,
 }
 
@@ -64,13 +65,14 @@ impl Default for RobustParams {
             point_to_point: 0.05,
             reverse_weight: 0.5,
             reverse_max_angle_deg: 70.0,
-            reverse_diffuse_power: 2.0,
+            reverse_diffuse_power: 0.0,
             max_photo_points: 3000,
             max_iterations: 25,
             tolerance: 2e-4,
-            refine_evaluations: 6,
+            final_step: 0.004,
+            max_evaluations: 400,
             highlight_patch: 17,
-            anchor_starts: 4,
+            anchor_starts: 2,
         }
     }
 }
@@ -155,7 +157,8 @@ pub struct SphereSamples {
     cs_a: Vec<[f32; 3]>,
     cs_b: Vec<[f32; 3]>,
     bright: Vec<[f32; 2]>,
-    neighbours: Vec<[u32; 2]>,
+    /// Grid neighbours right, down, left and up (the opposite one, or itself, at an edge).
+    neighbours: Vec<[u32; 4]>,
     reverse: Vec<bool>,
 }
 
@@ -177,7 +180,7 @@ fn patch_normals(centre: Vec3, half_angle: f32, k: usize) -> Vec<Vec3> {
 
 /// The analysis sphere's normals, each with its right and lower grid neighbour (or the
 /// opposite one at the rim), and whether it enters the reverse term.
-fn base_samples(sphere: &AnalysisSphere, params: &RobustParams) -> (Vec<Vec3>, Vec<[u32; 2]>, Vec<bool>) {
+fn base_samples(sphere: &AnalysisSphere, params: &RobustParams) -> (Vec<Vec3>, Vec<[u32; 4]>, Vec<bool>) {
         let d = sphere.diameter;
         let mut index = vec![u32::MAX; d * d];
         for (i, &(x, y)) in sphere.pixels.iter().enumerate() {
@@ -185,7 +188,7 @@ fn base_samples(sphere: &AnalysisSphere, params: &RobustParams) -> (Vec<Vec3>, V
         }
         let cos_rev = params.reverse_max_angle_deg.to_radians().cos();
     let normals = sphere.normals.clone();
-    let neighbours: Vec<[u32; 2]> = sphere
+    let neighbours: Vec<[u32; 4]> = sphere
             .pixels
             .iter()
             .enumerate()
@@ -196,7 +199,9 @@ fn base_samples(sphere: &AnalysisSphere, params: &RobustParams) -> (Vec<Vec3>, V
                 };
                 let right = pick((x + 1 < d).then(|| y * d + x + 1), x.checked_sub(1).map(|xm| y * d + xm));
                 let down = pick((y + 1 < d).then(|| (y + 1) * d + x), y.checked_sub(1).map(|ym| ym * d + x));
-                [right, down]
+                let left = pick(x.checked_sub(1).map(|xm| y * d + xm), (x + 1 < d).then(|| y * d + x + 1));
+                let up = pick(y.checked_sub(1).map(|ym| ym * d + x), (y + 1 < d).then(|| (y + 1) * d + x));
+                [right, down, left, up]
             })
             .collect();
     let reverse = normals.iter().map(|n| n.z >= cos_rev).collect();
@@ -215,9 +220,9 @@ impl SphereSamples {
     ) -> Self {
         let (mut normals, mut neighbours, mut reverse) = base_samples(sphere, params);
         // Highlight patch around the brightest texel's half vector, where a pixel grid would
-        // undersample a sharp lobe.
+        // undersample a sharp lobe (at every m, so that the colour surface changes smoothly).
         let k = params.highlight_patch;
-        if k >= 3 && m < 0.12 {
+        if k >= 3 {
             if let Some(sun) = integrator.environment().bright.first() {
                 let h = (sun.dir + Vec3::Z).normalize_or_zero();
                 if h.z > 0.1 {
@@ -228,7 +233,9 @@ impl SphereSamples {
                             let me = base + (j * k + i) as u32;
                             let right = if i + 1 < k { me + 1 } else { me - 1 };
                             let down = if j + 1 < k { me + k as u32 } else { me - k as u32 };
-                            neighbours.push([right, down]);
+                            let left = if i > 0 { me - 1 } else { me + 1 };
+                            let up = if j > 0 { me - k as u32 } else { me + k as u32 };
+                            neighbours.push([right, down, left, up]);
                             reverse.push(false);
                         }
                     }
@@ -292,7 +299,8 @@ struct Linearised {
     gradient: [f64; 4],
 }
 
-fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustParams) -> Linearised {
+/// The loss at `theta`, with its Gauss-Newton normal equations when `normal_equations`.
+fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustParams, normal_equations: bool) -> Linearised {
     let rho_d = [theta.x, theta.y, theta.z];
     let rho_s = theta.w;
     let colours = s.radiance(rho_d, rho_s);
@@ -323,17 +331,30 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
     let mut forward = 0.0f64;
     let wsum: f64 = cloud.weights.iter().map(|&w| w as f64).sum();
     for (i, p) in cloud.points.iter().enumerate() {
-        let j = tree.nearest_one::<SquaredEuclidean>(p).item as usize;
-        let e = Vec3::from(*p) - Vec3::from(t[j]);
-        let [na, nb] = s.neighbours[j];
-        let du = Vec3::from(t[na as usize]) - Vec3::from(t[j]);
-        let dv = Vec3::from(t[nb as usize]) - Vec3::from(t[j]);
-        let nu = du.cross(dv).normalize_or_zero();
-        let rp = nu.dot(e);
-        let r = (rp * rp + mu * e.length_squared()).sqrt() * inv_sigma;
+        // The residual is the smallest (plane + point) residual over the nearest sphere colour
+        // and its grid neighbours: a minimum of functions continuous in theta, so the loss
+        // barely moves when the nearest colour changes.
+        let (mut r, mut j, mut e, mut nu, mut rp) = (f32::INFINITY, 0usize, Vec3::ZERO, Vec3::ZERO, 0.0f32);
+        let nearest = tree.nearest_one::<SquaredEuclidean>(p).item as usize;
+        let adj = s.neighbours[nearest];
+        for jc in [nearest, adj[0] as usize, adj[1] as usize, adj[2] as usize, adj[3] as usize] {
+            let ec = Vec3::from(*p) - Vec3::from(t[jc]);
+            let [na, nb, _, _] = s.neighbours[jc];
+            let du = Vec3::from(t[na as usize]) - Vec3::from(t[jc]);
+            let dv = Vec3::from(t[nb as usize]) - Vec3::from(t[jc]);
+            let nc = du.cross(dv).normalize_or_zero();
+            let rpc = nc.dot(ec);
+            let rc = (rpc * rpc + mu * ec.length_squared()).sqrt() * inv_sigma;
+            if rc < r {
+                (r, j, e, nu, rp) = (rc, jc, ec, nc, rpc);
+            }
+        }
         let (rho, wt) = huber(r, params.huber_delta);
         let w = cloud.weights[i] as f64 / wsum;
         forward += w * rho as f64;
+        if !normal_equations {
+            continue;
+        }
         let jj = jac(j);
         let w = w * wt as f64 * (inv_sigma * inv_sigma) as f64;
         // Residual e = p - T(theta): d e / d theta = -J.
@@ -360,6 +381,9 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
             let share = (1.0 - sun / total).clamp(0.0, 1.0).powf(params.reverse_diffuse_power);
             let w = params.reverse_weight as f64 * share as f64 / n;
             reverse += w * rho as f64;
+            if !normal_equations {
+                continue;
+            }
             let jj = jac(j);
             let w = w * wt as f64 * (inv_sigma * inv_sigma) as f64;
             for k in 0..3 {
@@ -406,7 +430,7 @@ pub fn fit(cloud: &PhotoCloud, samples: &SphereSamples, start: Vec4, max_rho_s: 
     let upper = Vec4::new(1.0, 1.0, 1.0, max_rho_s);
     let clamp = |v: Vec4| v.clamp(Vec4::ZERO, upper);
     let mut theta = clamp(start);
-    let mut cur = evaluate(cloud, samples, theta, params);
+    let mut cur = evaluate(cloud, samples, theta, params, true);
     let mut iterations = 0;
     let mut lambda = 1e-3;
     let mut converged = false;
@@ -417,7 +441,7 @@ pub fn fit(cloud: &PhotoCloud, samples: &SphereSamples, start: Vec4, max_rho_s: 
         let mut scale = 1.0;
         for _ in 0..5 {
             let cand = clamp(theta + step * scale);
-            let next = evaluate(cloud, samples, cand, params);
+            let next = evaluate(cloud, samples, cand, params, true);
             if next.loss <= cur.loss {
                 let moved = (cand - theta).abs().max_element();
                 theta = cand;
@@ -473,6 +497,6 @@ impl SphereSamples {
 
 /// Loss at `theta` split into (total, forward term); for diagnostics and tests.
 pub fn loss_at(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, params: &RobustParams) -> (f32, f32) {
-    let l = evaluate(cloud, samples, theta, params);
+    let l = evaluate(cloud, samples, theta, params, false);
     (l.loss, l.forward)
 }
