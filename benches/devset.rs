@@ -114,6 +114,24 @@ fn diagnose(cap: &devset::DevCapture, integ: &Integrator, s: &EstimatorSettings,
     );
 }
 
+/// Relative rise of the profile loss above its minimum at roughness `m` (piecewise linear in
+/// log m): the tolerance an interval would need to hold `m`.
+fn profile_rise_at(fits: &[swatch::estimate::FitSample], m: f32) -> f32 {
+    let mut p: Vec<(f32, f32)> = fits.iter().map(|f| (f.roughness.ln(), f.loss)).collect();
+    p.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let min = p.iter().map(|q| q.1).fold(f32::INFINITY, f32::min);
+    let x = m.ln();
+    let l = match p.iter().position(|q| q.0 >= x) {
+        Some(0) => p[0].1,
+        Some(i) => {
+            let (a, b) = (p[i - 1], p[i]);
+            a.1 + (b.1 - a.1) * (x - a.0) / (b.0 - a.0).max(1e-9)
+        }
+        None => p.last().map(|q| q.1).unwrap_or(min),
+    };
+    l / min.max(1e-12) - 1.0
+}
+
 fn label(m: Method, s: Speed) -> String {
     format!("{m:?}/{s:?}").to_lowercase()
 }
@@ -128,6 +146,8 @@ fn main() {
     }
     // Per setting: (estimate, truth, half, ms).
     let mut results: Vec<Vec<(Brdf, Brdf, Half, f64)>> = vec![Vec::new(); args.settings.len()];
+    // Per setting: (half, truth inside the 90 % intervals, profile rise needed to reach the true m).
+    let mut coverage: Vec<Vec<(Half, bool, f32)>> = vec![Vec::new(); args.settings.len()];
     for dir in &dirs {
         let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         if args.filter.as_ref().is_some_and(|f| !f.split(',').any(|p| name.contains(p))) {
@@ -171,6 +191,26 @@ fn main() {
                             100.0 * (b.roughness / t.roughness - 1.0),
                         );
                     }
+                    if let Ok(path) = std::env::var("DEVSET_DUMP") {
+                        use std::io::Write;
+                        let line = serde_json::json!({
+                            "name": name, "setting": label(method, speed), "half": format!("{:?}", cap.half),
+                            "truth": cap.truth, "estimate": est.brdf, "fits": est.fits,
+                        });
+                        if let Ok(mut f) = std::fs::OpenOptions::new().create(true).append(true).open(path) {
+                            let _ = writeln!(f, "{line}");
+                        }
+                    }
+                    if let Some(u) = &est.uncertainty {
+                        let inside = (0..3).all(|c| u.diffuse_albedo[c].contains(t.diffuse_albedo[c] * args.scale))
+                            && u.specular_albedo.contains(t.specular_albedo * args.scale)
+                            && u.roughness.contains(t.roughness);
+                        let rise = profile_rise_at(&est.fits, t.roughness);
+                        if args.per_capture {
+                            println!("    {u}; truth inside: {inside}; profile rise at the true m {rise:.3}");
+                        }
+                        coverage[si].push((cap.half, inside, rise));
+                    }
                     if args.diagnose {
                         diagnose(&cap, &integ, &s, &est.brdf);
                     }
@@ -193,7 +233,17 @@ fn main() {
             }
             let pairs: Vec<(Brdf, Brdf)> = rows.iter().map(|r| (r.0, r.1)).collect();
             let ms = rows.iter().map(|r| r.3).sum::<f64>() / rows.len() as f64;
-            println!("{:<16} {:<9} {:>8.0}  {}", label(method, speed), name, ms, ErrorSummary::of(&pairs));
+            let cov: Vec<&(Half, bool, f32)> = coverage[si].iter().filter(|c| half.is_none_or(|h| c.0 == h)).collect();
+            let covered = if cov.is_empty() { String::new() } else {
+                let mut rises: Vec<f32> = cov.iter().map(|c| c.2).collect();
+                rises.sort_by(|a, b| a.total_cmp(b));
+                format!(
+                    "  90 % intervals hold the truth {:>3.0} %  (profile rise at true m: median {:.3}, 80th pct {:.3}, 90th {:.3})",
+                    100.0 * cov.iter().filter(|c| c.1).count() as f32 / cov.len() as f32,
+                    rises[rises.len() / 2], rises[(rises.len() * 8 / 10).min(rises.len() - 1)], rises[(rises.len() * 9 / 10).min(rises.len() - 1)]
+                )
+            };
+            println!("{:<16} {:<9} {:>8.0}  {}{covered}", label(method, speed), name, ms, ErrorSummary::of(&pairs));
         }
     }
 }

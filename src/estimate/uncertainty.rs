@@ -7,17 +7,20 @@
 //! `L(m) <= L_min (1 + PROFILE_TOLERANCE)`, the profile read piecewise linearly in log m. The
 //! albedos' intervals are the range the refitted albedos take over that m interval, widened by
 //! a relative floor. Both constants were calibrated on the tuned half of the dev captures so
-//! that the 90 % intervals hold the truth on at least 80 % of captures (README).
+//! that the 90 % intervals hold the truth (all five parameters at once) on 85 % of those
+//! captures (`scripts/calibrate_uncertainty.py`, README), leaving room for the held-out half.
 
 use super::FitSample;
 use serde::{Deserialize, Serialize};
 
-/// Relative rise of the profile loss above its minimum that bounds the 90 % interval of m.
-pub const PROFILE_TOLERANCE: f32 = 0.05;
-/// Relative half-width added to every albedo interval (statistical floor, calibrated).
-pub const ALBEDO_FLOOR: f32 = 0.02;
+/// Relative rise of the profile loss above its minimum that bounds the 90 % interval of m
+/// (calibrated: the true m lies inside on 86 % of the tuned dev captures).
+pub const PROFILE_TOLERANCE: f32 = 0.13;
+/// Relative half-width added to every albedo interval (the model error the profile does not
+/// see: interreflection and shadowing bias rho_d by up to ~10 % on concave shapes).
+pub const ALBEDO_FLOOR: f32 = 0.12;
 /// Absolute half-width added to the specular albedo's interval.
-pub const SPECULAR_FLOOR: f32 = 0.002;
+pub const SPECULAR_FLOOR: f32 = 0.02;
 /// An m interval wider than this ratio (high / low) is reported as poorly determined.
 pub const MAX_ROUGHNESS_RATIO: f32 = 2.0;
 
@@ -198,16 +201,16 @@ mod tests {
 
     #[test]
     fn interval_of_a_parabolic_profile_is_where_it_crosses_the_limit() {
-        // L = 1 + (ln m - ln 0.05)^2 sampled finely: the crossing of 1 + tol is at
-        // ln m = ln 0.05 +- sqrt(tol).
+        // L = 1 + 4 (ln m - ln 0.05)^2 sampled finely: the crossing of 1 + tol is at
+        // ln m = ln 0.05 +- sqrt(tol / 4).
         let fits: Vec<FitSample> = (0..200)
             .map(|i| {
                 let m = 0.005f32 * (60.0f32).powf(i as f32 / 199.0);
-                fit(m, 1.0 + (m / 0.05).ln().powi(2), 0.04)
+                fit(m, 1.0 + 4.0 * (m / 0.05).ln().powi(2), 0.04)
             })
             .collect();
         let u = from_profile(&fits, (0.005, 0.3)).expect("profile");
-        let half = PROFILE_TOLERANCE.sqrt();
+        let half = (PROFILE_TOLERANCE / 4.0).sqrt();
         assert!((u.roughness.low.ln() - (0.05f32.ln() - half)).abs() < 0.01, "{:?}", u.roughness);
         assert!((u.roughness.high.ln() - (0.05f32.ln() + half)).abs() < 0.01, "{:?}", u.roughness);
         assert!(u.specular_albedo.contains(0.04));
