@@ -220,6 +220,7 @@ fn main() {
             }
         }
     }
+    let mut points: Vec<PlotPoint> = Vec::new();
     println!("\n## Dev captures (independent path tracer), scale {}", args.scale);
     println!("{:<16} {:<9} {:>8}  summary", "setting", "half", "mean ms");
     for (si, &(method, speed)) in args.settings.iter().enumerate() {
@@ -243,7 +244,81 @@ fn main() {
                     rises[rises.len() / 2], rises[(rises.len() * 8 / 10).min(rises.len() - 1)], rises[(rises.len() * 9 / 10).min(rises.len() - 1)]
                 )
             };
-            println!("{:<16} {:<9} {:>8.0}  {}{covered}", label(method, speed), name, ms, ErrorSummary::of(&pairs));
+            let summary = ErrorSummary::of(&pairs);
+            println!("{:<16} {:<9} {:>8.0}  {summary}{covered}", label(method, speed), name, ms);
+            if half.is_some() {
+                points.push(PlotPoint { setting: label(method, speed), held_out: half == Some(Half::HeldOut), ms, summary });
+            }
         }
     }
+    if let Some(path) = &args.plot {
+        match plot(&points, path) {
+            Ok(()) => println!("\nspeed against error plot: {}", path.display()),
+            Err(e) => println!("\nno plot written ({}): {e}", path.display()),
+        }
+    }
+}
+
+/// One setting on one half of the dev captures, for the plot.
+struct PlotPoint {
+    setting: String,
+    held_out: bool,
+    ms: f64,
+    summary: ErrorSummary,
+}
+
+/// DejaVu Sans, the font the plot's text is drawn with (Debian fonts-dejavu-core).
+const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
+
+/// Writes a PNG of mean time per capture (log axis) against the RMSE of rho_d, rho_s and m:
+/// one panel per parameter, one colour per setting, filled = tuned half, open = held out.
+fn plot(points: &[PlotPoint], path: &Path) -> Result<(), Box<dyn std::error::Error>> {
+    use plotters::prelude::*;
+    if points.is_empty() {
+        return Err("nothing to plot".into());
+    }
+    let font = std::fs::read(FONT).map_err(|e| format!("{FONT}: {e}"))?;
+    plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(font.into_boxed_slice()))
+        .map_err(|_| "the font could not be registered")?;
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let root = BitMapBackend::new(path, (1500, 520)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (title, body) = root.split_vertically(40);
+    title.titled("swatch estimator on the 46 dev captures: time per capture against RMSE (filled: tuned half, open: held out)", ("sans-serif", 20))?;
+    let panels = body.split_evenly((1, 3));
+    let settings: Vec<String> = {
+        let mut v: Vec<String> = points.iter().map(|p| p.setting.clone()).collect();
+        v.dedup();
+        v
+    };
+    let colour = |s: &str| Palette99::pick(settings.iter().position(|x| x == s).unwrap_or(0)).to_rgba();
+    let (t_lo, t_hi) = points.iter().fold((f64::INFINITY, 0.0f64), |(a, b), p| (a.min(p.ms), b.max(p.ms)));
+    let metrics: [(&str, fn(&ErrorSummary) -> f32); 3] =
+        [("RMSE rho_d", |s| s.rmse_diffuse), ("RMSE rho_s", |s| s.rmse_specular), ("RMSE m", |s| s.rmse_roughness)];
+    for (panel, (name, get)) in panels.iter().zip(metrics) {
+        let y_hi = points.iter().map(|p| get(&p.summary)).fold(0.0f32, f32::max) * 1.15 + 1e-4;
+        let mut chart = ChartBuilder::on(panel)
+            .margin(12)
+            .caption(name, ("sans-serif", 18))
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d((t_lo * 0.7..t_hi * 1.4).log_scale(), 0f32..y_hi)?;
+        chart.configure_mesh().x_desc("mean ms per capture").y_desc(name).label_style(("sans-serif", 13)).draw()?;
+        for s in &settings {
+            let c = colour(s);
+            let mine: Vec<&PlotPoint> = points.iter().filter(|p| &p.setting == s).collect();
+            chart
+                .draw_series(mine.iter().map(|p| {
+                    let style = if p.held_out { c.stroke_width(2) } else { c.filled() };
+                    Circle::new((p.ms, get(&p.summary)), 6, style)
+                }))?
+                .label(s.as_str())
+                .legend(move |(x, y)| Circle::new((x, y), 5, c.filled()));
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).label_font(("sans-serif", 13)).draw()?;
+    }
+    root.present()?;
+    Ok(())
 }

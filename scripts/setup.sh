@@ -11,6 +11,8 @@ dpkg -s libclang-dev >/dev/null 2>&1 || need+=(libclang-dev)
 dpkg -s openimageio-tools >/dev/null 2>&1 || need+=(openimageio-tools)
 dpkg -s python3-opencv >/dev/null 2>&1 || need+=(python3-opencv)
 dpkg -s python3-numpy >/dev/null 2>&1 || need+=(python3-numpy)
+# the benchmark's speed-against-error plot draws its text with DejaVu Sans
+dpkg -s fonts-dejavu-core >/dev/null 2>&1 || need+=(fonts-dejavu-core)
 if [ ${#need[@]} -gt 0 ]; then
   echo "installing: ${need[*]}"
   SUDO=""

@@ -72,7 +72,7 @@ impl EstimatorSettings {
     pub fn preset(method: Method, speed: Speed) -> Self {
         let (sphere_diameter, roughness_grid, final_step, photo_points, anchor_starts) = match speed {
             Speed::Fast => (32, 9, 0.008, 600, 1),
-            Speed::Default => (44, 13, 0.004, 1000, 1),
+            Speed::Default => (44, 13, 0.004, 1500, 2),
             Speed::Accurate => (80, 21, 0.002, 4000, 3),
         };
         let robust = RobustParams {
@@ -496,7 +496,7 @@ fn robust_search(
         let theta = |f: &FitSample| Vec4::new(f.diffuse_albedo[0], f.diffuse_albedo[1], f.diffuse_albedo[2], f.specular_albedo);
         let from = theta(&fits[a]) * (1.0 - w) + theta(&fits[b]) * w;
         let samples = SphereSamples::render(integrator, sphere, base_cd, m, params);
-        let f = fit_albedos(&cloud, &samples, from, 1.0, &pattern(REFINE_STEP), params);
+        let f = fit_albedos(&cloud, &samples, from, 1.0, &PatternSearch { final_step: params.final_step * 0.25, ..pattern(REFINE_STEP) }, params);
         fits.push(sample(m, &f));
         chosen = fits.len() - 1;
     }

@@ -279,6 +279,9 @@ impl SphereSamples {
     }
 }
 
+/// Temperature of the soft minimum over a photo colour's candidate residuals, noise units.
+pub const SOFT_MIN_NOISE: f32 = 1.0;
+
 /// Huber penalty of a residual `r` (noise units) and its IRLS weight.
 #[inline]
 fn huber(r: f32, delta: f32) -> (f32, f32) {
@@ -337,7 +340,13 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
         let (mut r, mut j, mut e, mut nu, mut rp) = (f32::INFINITY, 0usize, Vec3::ZERO, Vec3::ZERO, 0.0f32);
         let nearest = tree.nearest_one::<SquaredEuclidean>(p).item as usize;
         let adj = s.neighbours[nearest];
-        for jc in [nearest, adj[0] as usize, adj[1] as usize, adj[2] as usize, adj[3] as usize] {
+        let mut cands = [nearest, adj[0] as usize, adj[1] as usize, adj[2] as usize, adj[3] as usize];
+        cands.sort_unstable();
+        let mut r2s = [f32::INFINITY; 5];
+        for (slot, &jc) in cands.iter().enumerate() {
+            if slot > 0 && cands[slot - 1] == jc {
+                continue;
+            }
             let ec = Vec3::from(*p) - Vec3::from(t[jc]);
             let [na, nb, _, _] = s.neighbours[jc];
             let du = Vec3::from(t[na as usize]) - Vec3::from(t[jc]);
@@ -345,10 +354,17 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
             let nc = du.cross(dv).normalize_or_zero();
             let rpc = nc.dot(ec);
             let rc = (rpc * rpc + mu * ec.length_squared()).sqrt() * inv_sigma;
+            r2s[slot] = rc * rc;
             if rc < r {
                 (r, j, e, nu, rp) = (rc, jc, ec, nc, rpc);
             }
         }
+        // Soft minimum over the candidates (temperature SOFT_MIN_NOISE noise units): smooth in
+        // theta where two candidates are about equally near, equal to the minimum elsewhere.
+        let t2 = 2.0 * SOFT_MIN_NOISE * SOFT_MIN_NOISE;
+        let r2min = r * r;
+        let sum: f32 = r2s.iter().filter(|x| x.is_finite()).map(|&x| (-(x - r2min) / t2).exp()).sum();
+        let r = (r2min - t2 * sum.max(1.0).ln()).max(0.0).sqrt();
         let (rho, wt) = huber(r, params.huber_delta);
         let w = cloud.weights[i] as f64 / wsum;
         forward += w * rho as f64;
