@@ -21,8 +21,11 @@ demo: build
 test: setup
 	$(CARGO) test --release
 
-# Speed against error for each speed setting and both methods, beside the paper's Table 3.
+# Speed against error for each speed setting and both methods: on the 46 independent dev
+# captures per half of the tuned/held-out split (table + target/devset_speed_error.png), and
+# on swatch's own Table 3 renders beside the paper's Table 3.
 bench: setup
+	$(CARGO) bench --bench devset
 	$(CARGO) bench --bench estimate
 	$(CARGO) bench --bench hdr
 	$(CARGO) bench --bench process

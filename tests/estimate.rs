@@ -354,3 +354,25 @@ fn estimate_converges_with_sphere_and_photo_resolution() {
     assert!((last / prev - 1.0).abs() < 0.10, "finest two disagree: {ms:?}");
     assert!((last / truth.roughness - 1.0).abs() < 0.2, "converged m {last} far from the truth {}", truth.roughness);
 }
+
+/// Under uniform grey surroundings a glossy ellipsoid shows no highlight to measure m by: the
+/// estimate must say so (a no-highlight or a poorly-determined-roughness warning), with an m
+/// interval spanning most of the range. This replaced the probe's chromatic-spread warning.
+#[test]
+fn uniform_grey_surroundings_leave_roughness_undetermined_and_say_so() {
+    let grey = swatch::image::RgbImage::from_pixels(128, 64, vec![[1.0; 3]; 128 * 64]);
+    let probe = Probe::from_equirect(grey, 0.0, Path::new("grey")).expect("probe").0;
+    let integ = Integrator::new(&probe);
+    let truth = Brdf { diffuse_albedo: [0.5, 0.3, 0.2], specular_albedo: 0.04, roughness: 0.05 };
+    let (mut photo, mask) = render_shape_supersampled(&integ, &truth, &Shape::named("ellipsoid").expect("shape"), 200, 1);
+    swatch::synth::add_shot_noise(&mut photo, &mask, 1000.0, 77);
+    let est = default_estimate(&photo, &mask, &integ);
+    eprintln!("{:?}\n{:?}\n{:?}", est.brdf, est.uncertainty, est.warnings);
+    assert!(
+        est.warnings.iter().any(|w| w.contains("no highlight") || w.contains("roughness poorly determined")),
+        "{:?}",
+        est.warnings
+    );
+    let u = est.uncertainty.expect("intervals");
+    assert!(u.roughness.high / u.roughness.low > 2.0, "{:?}", u.roughness);
+}

@@ -105,31 +105,3 @@ fn probe_validation_rejects_and_repairs() {
     assert!(p.image.pixels.iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
 }
 
-#[test]
-fn grey_surroundings_trigger_the_colour_variation_warning() {
-    let grey = RgbImage::from_pixels(64, 32, (0..64 * 32).map(|i| [1.0 + (i % 7) as f32 * 0.1; 3]).collect());
-    let (p, _) = Probe::from_equirect(grey, 0.0, Path::new("grey")).unwrap();
-    let w = swatch::estimate::warnings::probe_warnings(&Integrator::new(&p));
-    assert!(w.iter().any(|w| w.contains("too little colour variation")), "{w:?}");
-    let colourful = synthetic_probe(0.62, 0.38);
-    let w = swatch::estimate::warnings::probe_warnings(&Integrator::new(&colourful));
-    assert!(!w.iter().any(|w| w.contains("colour variation")), "{w:?}");
-}
-
-#[test]
-fn colour_spread_of_the_shared_probes() {
-    let shared = crate::need_shared!();
-    let mut rows = Vec::new();
-    for e in std::fs::read_dir(shared.join("data/hdri")).unwrap().flatten() {
-        let p = e.path();
-        if p.extension().is_some_and(|x| x == "exr") {
-            let (probe, _) = swatch::probe::load_probe(&p, swatch::probe::ProbeLayout::Equirect { yaw_deg: 0.0 }).unwrap();
-            let s = swatch::estimate::warnings::probe_colour_spread(&Integrator::new(&probe));
-            rows.push((p.file_stem().unwrap().to_string_lossy().into_owned(), s));
-        }
-    }
-    rows.sort_by(|a, b| a.1.total_cmp(&b.1));
-    eprintln!("{rows:?}");
-    assert_eq!(rows.len(), 20);
-    assert!(rows.iter().all(|(_, s)| s.is_finite() && *s >= 0.0));
-}
