@@ -3,14 +3,14 @@
 
 use crate::util::synthetic_probe;
 use glam::Vec3;
-use swatch::brdf::{beckmann_d, smith_g1, Brdf};
+use swatch::brdf::{Brdf, Lobe};
 use swatch::probe::{direction_of, Probe};
 use swatch::render::envmap::band_solid_angle;
 use swatch::render::Integrator;
 
-/// Brute force: every native texel split into `s x s` sub-samples, full BRDF, view +z.
-/// Returns (Cd, Cs_A, Cs_B).
-fn brute_force(probe: &Probe, n: Vec3, m: f32, s: usize) -> ([f64; 3], [f64; 3], [f64; 3]) {
+/// Brute force: every native texel split into `s x s` sub-samples, full BRDF with `lobe`, view
+/// +z. Returns (Cd, Cs_A, Cs_B).
+fn brute_force(probe: &Probe, lobe: Lobe, n: Vec3, m: f32, s: usize) -> ([f64; 3], [f64; 3], [f64; 3]) {
     let (w, h) = (probe.width(), probe.height());
     let frame = glam::Quat::from_rotation_arc(Vec3::Z, n);
     let inv = frame.inverse();
@@ -33,8 +33,8 @@ fn brute_force(probe: &Probe, n: Vec3, m: f32, s: usize) -> ([f64; 3], [f64; 3],
                         continue;
                     }
                     let wl = inv * wi;
-                    let f0 = spec0.specular_scale(wl, wo_local) as f64;
-                    let f1 = spec1.specular_scale(wl, wo_local) as f64;
+                    let f0 = spec0.specular_scale_with(lobe, wl, wo_local) as f64;
+                    let f1 = spec1.specular_scale_with(lobe, wl, wo_local) as f64;
                     for k in 0..3 {
                         let e = l[k] as f64 * sa * cos as f64;
                         cd[k] += e / std::f64::consts::PI;
@@ -65,18 +65,21 @@ fn probe_normals(sun: Vec3, m: f32) -> Vec<Vec3> {
     ]
 }
 
-#[test]
-fn specular_and_diffuse_match_brute_force_with_a_1e4_sun() {
+/// The integrator with `lobe` against [`brute_force`] at normals on, beside and away from the
+/// highlight of the synthetic probe's sun, for each roughness in `ms`: Cs_A within `tol_a` of the
+/// normal's total specular radiance.
+fn check_against_brute_force(lobe: Lobe, ms: &[f32], tol_a: f64) {
     let (su, sv) = (0.62, 0.38);
     let probe = synthetic_probe(su, sv);
     let sun = direction_of(su + 0.5 / 512.0, sv + 0.5 / 256.0, 0.0);
-    let integ = Integrator::new(&probe);
+    let integ = Integrator::with_lobe(&probe, lobe);
+    assert_eq!(integ.lobe(), lobe);
     let mut worst = 0.0f64;
-    for &m in &[0.005f32, 0.01, 0.05, 0.3] {
+    for &m in ms {
         let plan = integ.specular_plan(m);
         let s = if m < 0.02 { 16 } else { 4 };
         for n in probe_normals(sun, m) {
-            let (cd, a, b) = brute_force(&probe, n, m, s);
+            let (cd, a, b) = brute_force(&probe, lobe, n, m, s);
             let got = plan.shade(n);
             // Relative to the total specular radiance at this normal (a flank value far below
             // the peak is judged against what it adds to the pixel).
@@ -84,14 +87,19 @@ fn specular_and_diffuse_match_brute_force_with_a_1e4_sun() {
             let e_a = rel_err(got.cs_a, a, total);
             let e_b = rel_err(got.cs_b, b, total * 0.05);
             let e_d = rel_err(got.cd, cd, 1e-3);
-            eprintln!("m={m} n={n:?}: rel err Cs_A {e_a:.2e} Cs_B {e_b:.2e} Cd {e_d:.2e} (A={:.3e})", a[1]);
-            assert!(e_a < 0.01, "Cs_A off by {e_a} at m={m}, n={n:?}");
-            assert!(e_b < 0.02, "Cs_B off by {e_b} at m={m}, n={n:?}");
+            eprintln!("{lobe:?} m={m} n={n:?}: rel err Cs_A {e_a:.2e} Cs_B {e_b:.2e} Cd {e_d:.2e} (A={:.3e})", a[1]);
+            assert!(e_a < tol_a, "{lobe:?}: Cs_A off by {e_a} at m={m}, n={n:?}");
+            assert!(e_b < 0.02, "{lobe:?}: Cs_B off by {e_b} at m={m}, n={n:?}");
             assert!(e_d < 2e-3, "Cd off by {e_d} at n={n:?}");
             worst = worst.max(e_a);
         }
     }
-    eprintln!("worst Cs_A relative error {worst:.2e}");
+    eprintln!("{lobe:?}: worst Cs_A relative error {worst:.2e}");
+}
+
+#[test]
+fn specular_and_diffuse_match_brute_force_with_a_1e4_sun() {
+    check_against_brute_force(Lobe::Beckmann, &[0.005, 0.01, 0.05, 0.3], 0.01);
 }
 
 #[test]
@@ -103,7 +111,7 @@ fn beckmann_d_is_normalised() {
         let mut acc = 0.0;
         for i in 0..steps {
             let t = (i as f64 + 0.5) / steps as f64 * tmax;
-            let d = beckmann_d(t.cos() as f32, m as f32) as f64;
+            let d = Lobe::Beckmann.d(t.cos() as f32, m as f32) as f64;
             acc += d * t.cos() * t.sin() * 2.0 * std::f64::consts::PI * tmax / steps as f64;
         }
         assert!((acc - 1.0).abs() < 2e-3, "m={m}: integral {acc}");
@@ -141,6 +149,6 @@ fn brdf_is_reciprocal_and_passes_the_white_furnace() {
             assert!(acc > 0.5, "white furnace suspiciously low: {acc}");
         }
     }
-    assert!((smith_g1(1.0, 0.1) - 1.0).abs() < 1e-6);
-    assert!(smith_g1(0.05, 0.3) < 1.0);
+    assert!((Lobe::Beckmann.g1(1.0, 0.1) - 1.0).abs() < 1e-6);
+    assert!(Lobe::Beckmann.g1(0.05, 0.3) < 1.0);
 }

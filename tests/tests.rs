@@ -7,6 +7,7 @@ mod cv;
 mod estimate;
 mod hdr;
 mod io;
+mod lobe;
 mod probe;
 mod process;
 mod render;

@@ -4,16 +4,15 @@
 //!
 //! Bright texels are integrated at native resolution, supersampled when the lobe is narrower
 //! than a texel; the smooth residual at the coarsest pyramid level that still resolves the
-//! lobe. Each sample's weight is the BRDF times the cosine times its solid angle.
+//! lobe. Each sample's weight is the BRDF times the cosine times its solid angle. The
+//! microfacet lobe (D, G1 and how far it reaches) is the integrator's [`Lobe`].
 
 use super::envmap::{band_solid_angle, Environment, Level};
-use crate::brdf::{beckmann_d, schlick_parts, smith_g1};
+use crate::brdf::{schlick_parts, Lobe, MODEL_LOBE};
 use crate::probe::{direction_of, Probe};
 use glam::Vec3;
 use std::f32::consts::PI;
 
-/// Beckmann lobes are cut where tan(theta_h) = LOBE_CUT * m (D falls below 5e-6 of its peak).
-pub const LOBE_CUT: f32 = 3.5;
 /// Sample spacing for bright texels in incident direction, as a fraction of m (about 3 samples
 /// per lobe standard deviation, which is sqrt(2) m in incident direction).
 pub const SAMPLE_SPACING: f32 = 0.5;
@@ -64,6 +63,7 @@ pub struct SpecularSplit {
 #[derive(Clone, Debug)]
 pub struct Integrator {
     env: Environment,
+    lobe: Lobe,
     native_cols: usize,
     native_rows: usize,
 }
@@ -73,6 +73,7 @@ pub struct Integrator {
 pub struct SpecularPlan<'a> {
     integrator: &'a Integrator,
     m: f32,
+    lobe: Lobe,
     cos_cut: f32,
     /// Maximum angle between incident direction and mirror direction that can contribute.
     wi_radius: f32,
@@ -103,9 +104,19 @@ struct Sample {
 }
 
 impl Integrator {
-    /// Prepares `probe` for shading.
+    /// Prepares `probe` for shading with the model's lobe, [`MODEL_LOBE`].
     pub fn new(probe: &Probe) -> Self {
-        Self { env: Environment::new(probe), native_cols: probe.width(), native_rows: probe.height() }
+        Self::with_lobe(probe, MODEL_LOBE)
+    }
+
+    /// Prepares `probe` for shading with microfacet lobe `lobe`.
+    pub fn with_lobe(probe: &Probe, lobe: Lobe) -> Self {
+        Self { env: Environment::new(probe), lobe, native_cols: probe.width(), native_rows: probe.height() }
+    }
+
+    /// The microfacet lobe every specular plan of this integrator uses.
+    pub fn lobe(&self) -> Lobe {
+        self.lobe
     }
 
     /// The split probe (bright texels and residual pyramid).
@@ -141,10 +152,11 @@ impl Integrator {
         (acc / PI).to_array()
     }
 
-    /// Prepares the specular convolution for roughness `m` (Beckmann RMS slope).
+    /// Prepares the specular convolution for roughness `m` of the integrator's lobe.
     pub fn specular_plan(&self, m: f32) -> SpecularPlan<'_> {
         let m = m.max(crate::brdf::MIN_ROUGHNESS);
-        let theta_cut = (LOBE_CUT * m).atan();
+        let lobe = self.lobe;
+        let theta_cut = lobe.cut_tan(m).atan();
         let spacing = SAMPLE_SPACING * m;
         let residual_spacing = RESIDUAL_SPACING * m;
         // Coarsest residual level whose texels resolve the lobe; supersample when even the
@@ -183,6 +195,7 @@ impl Integrator {
         SpecularPlan {
             integrator: self,
             m,
+            lobe,
             cos_cut: theta_cut.cos(),
             wi_radius: (2.2 * theta_cut).min(PI),
             level,
@@ -233,7 +246,7 @@ impl SpecularPlan<'_> {
         if ndv <= 1e-4 {
             return SpecularSplit::default();
         }
-        let g1v = smith_g1(ndv, self.m);
+        let g1v = self.lobe.g1(ndv, self.m);
         let scale = g1v / (4.0 * ndv);
         let add = |acc: &mut (Vec3, Vec3), wi: Vec3, h: Vec3, power: Vec3, fa: f32, fb: f32| {
             let ndh = n.dot(h);
@@ -244,7 +257,7 @@ impl SpecularPlan<'_> {
             if ndl <= 0.0 {
                 return;
             }
-            let w = beckmann_d(ndh, self.m) * smith_g1(ndl, self.m);
+            let w = self.lobe.d(ndh, self.m) * self.lobe.g1(ndl, self.m);
             acc.0 += power * (w * fa);
             acc.1 += power * (w * fb);
         };
