@@ -110,6 +110,28 @@ impl Lobe {
         }
     }
 
+    /// Width of the lobe's core as a slope (dimensionless): the Beckmann RMS slope whose D has
+    /// the same curvature at the peak. `m` for Beckmann; GGX's `D ~ D0 (1 - 2 tan^2 / a^2)`
+    /// near the peak is Beckmann's at `a / sqrt(2)`. The integrator spaces its samples of bright
+    /// texels by it.
+    #[inline]
+    pub fn core_slope(self, m: f32) -> f32 {
+        let m = m.max(MIN_ROUGHNESS);
+        match self {
+            Lobe::Beckmann => m,
+            Lobe::Ggx => m * std::f32::consts::FRAC_1_SQRT_2,
+        }
+    }
+
+    /// Whether a bright light beyond [`Lobe::cut_tan`] still adds to the radiance: GGX's tail
+    /// falls only as tan^-4 (a sun 1e4 times the sky adds about 1 % to a normal 60 degrees
+    /// from its highlight at m = 0.05), Beckmann's as exp(-tan^2 / m^2). The integrator then
+    /// adds the bright texels beyond the cut, one sample per texel.
+    #[inline]
+    pub fn heavy_tail(self) -> bool {
+        matches!(self, Lobe::Ggx)
+    }
+
     /// The model's name in material.json's `brdf.model`.
     pub fn model_name(self) -> &'static str {
         match self {

@@ -5,7 +5,8 @@
 //! Bright texels are integrated at native resolution, supersampled when the lobe is narrower
 //! than a texel; the smooth residual at the coarsest pyramid level that still resolves the
 //! lobe. Each sample's weight is the BRDF times the cosine times its solid angle. The
-//! microfacet lobe (D, G1 and how far it reaches) is the integrator's [`Lobe`].
+//! microfacet lobe (D, G1 and how far it reaches) is the integrator's [`Lobe`]; when its tail
+//! is heavy (GGX) the bright texels beyond the cut are added too, one sample each.
 
 use super::envmap::{band_solid_angle, Environment, Level};
 use crate::brdf::{schlick_parts, Lobe, MODEL_LOBE};
@@ -13,8 +14,9 @@ use crate::probe::{direction_of, Probe};
 use glam::Vec3;
 use std::f32::consts::PI;
 
-/// Sample spacing for bright texels in incident direction, as a fraction of m (about 3 samples
-/// per lobe standard deviation, which is sqrt(2) m in incident direction).
+/// Sample spacing for bright texels in incident direction, as a fraction of the lobe's core
+/// slope (`Lobe::core_slope`, m for Beckmann: about 3 samples per lobe standard deviation,
+/// which is sqrt(2) m in incident direction).
 pub const SAMPLE_SPACING: f32 = 0.5;
 /// Texel width for the smooth residual, as a fraction of m (about 1.4 samples per standard
 /// deviation: enough for a band-limited integrand, checked against brute force in the tests).
@@ -91,6 +93,9 @@ struct BrightGroup {
     h: Vec3,
     cos_margin: f32,
     samples: Vec<Sample>,
+    /// The whole texel as one sample at its centre, for normals beyond the margin when the
+    /// lobe's tail is heavy (`Lobe::heavy_tail`).
+    far: Sample,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -157,7 +162,8 @@ impl Integrator {
         let m = m.max(crate::brdf::MIN_ROUGHNESS);
         let lobe = self.lobe;
         let theta_cut = lobe.cut_tan(m).atan();
-        let spacing = SAMPLE_SPACING * m;
+        let core = lobe.core_slope(m);
+        let spacing = SAMPLE_SPACING * core;
         let residual_spacing = RESIDUAL_SPACING * m;
         // Coarsest residual level whose texels resolve the lobe; supersample when even the
         // native level is too coarse.
@@ -185,11 +191,13 @@ impl Integrator {
                         Sample { wi, h: hv, power: (Vec3::from(b.radiance) * sa).to_array(), fa, fb }
                     })
                     .collect::<Vec<_>>();
-                let (hc, _, _) = half_and_fresnel(b.dir);
+                let (hc, fa, fb) = half_and_fresnel(b.dir);
                 // Largest angle between the texel's centre half vector and any sub-sample's.
                 let spread = samples.iter().map(|s| s.h.dot(hc).clamp(-1.0, 1.0).acos()).fold(0.0f32, f32::max);
                 let margin = (theta_cut + spread * 1.05 + 1e-4).min(PI);
-                BrightGroup { h: hc, cos_margin: margin.cos(), samples }
+                let power = samples.iter().fold(Vec3::ZERO, |acc, s| acc + Vec3::from(s.power)).to_array();
+                let far = Sample { wi: b.dir, h: hc, power, fa, fb };
+                BrightGroup { h: hc, cos_margin: margin.cos(), samples, far }
             })
             .collect();
         SpecularPlan {
@@ -248,9 +256,13 @@ impl SpecularPlan<'_> {
         }
         let g1v = self.lobe.g1(ndv, self.m);
         let scale = g1v / (4.0 * ndv);
-        let add = |acc: &mut (Vec3, Vec3), wi: Vec3, h: Vec3, power: Vec3, fa: f32, fb: f32| {
+        // Bright texels are not cut when the lobe's tail is heavy: near ones are sub-sampled,
+        // far ones (beyond the margin) taken as one sample each.
+        let heavy = self.lobe.heavy_tail();
+        let bright_cut = if heavy { -1.0 } else { self.cos_cut };
+        let add = |acc: &mut (Vec3, Vec3), cos_cut: f32, wi: Vec3, h: Vec3, power: Vec3, fa: f32, fb: f32| {
             let ndh = n.dot(h);
-            if ndh <= self.cos_cut {
+            if ndh <= cos_cut {
                 return;
             }
             let ndl = n.dot(wi);
@@ -265,10 +277,14 @@ impl SpecularPlan<'_> {
         let mut rest = (Vec3::ZERO, Vec3::ZERO);
         for g in &self.bright {
             if n.dot(g.h) <= g.cos_margin {
+                if heavy {
+                    let s = &g.far;
+                    add(&mut bright, bright_cut, s.wi, s.h, Vec3::from(s.power), s.fa, s.fb);
+                }
                 continue;
             }
             for s in &g.samples {
-                add(&mut bright, s.wi, s.h, Vec3::from(s.power), s.fa, s.fb);
+                add(&mut bright, bright_cut, s.wi, s.h, Vec3::from(s.power), s.fa, s.fb);
             }
         }
         let env = &self.integrator.env;
@@ -277,7 +293,7 @@ impl SpecularPlan<'_> {
         if self.supersample == 1 {
             env.for_texels_near(lv, mirror, self.wi_radius, |i| {
                 let (h, fa, fb) = self.texel_h[i];
-                add(&mut rest, lv.dir[i], h, Vec3::from(lv.radiance[i]) * lv.solid_angle[i], fa, fb);
+                add(&mut rest, self.cos_cut, lv.dir[i], h, Vec3::from(lv.radiance[i]) * lv.solid_angle[i], fa, fb);
             });
         } else {
             let s = self.supersample;
@@ -289,7 +305,7 @@ impl SpecularPlan<'_> {
                 let (col, row) = (i % lv.cols, i / lv.cols);
                 for (wi, sa) in sub_samples(col, row, lv.cols, lv.rows, s, env.yaw) {
                     let (h, fa, fb) = half_and_fresnel(wi);
-                    add(&mut rest, wi, h, l * sa, fa, fb);
+                    add(&mut rest, self.cos_cut, wi, h, l * sa, fa, fb);
                 }
             });
         }
