@@ -38,13 +38,14 @@ pub struct MaterialJson<'a> {
 /// `brdf` of material.json.
 #[derive(Debug, Serialize)]
 pub struct BrdfJson {
-    /// Always "cook-torrance-beckmann-schlick".
+    /// The lobe's model name ([`crate::brdf::Lobe::model_name`]): "cook-torrance-beckmann-schlick"
+    /// for the conventions.md model.
     pub model: &'static str,
     /// rho_d, linear RGB.
     pub diffuse_albedo: [f32; 3],
     /// rho_s (Schlick F0).
     pub specular_albedo: f32,
-    /// Beckmann RMS slope m.
+    /// Roughness m of the lobe (Beckmann RMS slope).
     pub roughness: f32,
 }
 
@@ -108,7 +109,7 @@ impl<'a> MaterialJson<'a> {
             schema: SCHEMA,
             capture: capture.to_string(),
             brdf: BrdfJson {
-                model: "cook-torrance-beckmann-schlick",
+                model: est.lobe.model_name(),
                 diffuse_albedo: est.brdf.diffuse_albedo,
                 specular_albedo: est.brdf.specular_albedo,
                 roughness: est.brdf.roughness,

@@ -18,7 +18,7 @@ fn staged_probe(path: &Path) -> Probe {
     load_probe(path, ProbeLayout::Equirect { yaw_deg: yaw }).expect("probe").0
 }
 
-fn sample_probe() -> Probe {
+pub(crate) fn sample_probe() -> Probe {
     staged_probe(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sample_capture/probe.exr"))
 }
 

@@ -1,8 +1,13 @@
-//! The microfacet seam (`swatch::brdf::Lobe`): both lobes against closed forms.
+//! The microfacet seam (`swatch::brdf::Lobe`): both lobes against closed forms, and the
+//! estimator telling a Beckmann capture from a GGX one when it is given each lobe in turn.
 
 use glam::Vec3;
 use std::f64::consts::{FRAC_PI_2, PI};
+use std::path::Path;
 use swatch::brdf::{Brdf, Lobe, GGX_CUT, MODEL_LOBE};
+use swatch::estimate::{estimate, EstimatorSettings, Method, Speed};
+use swatch::render::shapes::{render_shape_supersampled, Shape};
+use swatch::render::Integrator;
 
 const LOBES: [Lobe; 2] = [Lobe::Beckmann, Lobe::Ggx];
 
@@ -133,3 +138,64 @@ fn lobe_names_and_serde_spelling() {
     assert_eq!(b.specular_scale(wi, wo), b.specular_scale_with(MODEL_LOBE, wi, wo));
     assert_ne!(b.specular_scale_with(Lobe::Ggx, wi, wo), b.specular_scale_with(Lobe::Beckmann, wi, wo));
 }
+
+/// A capture rendered with each lobe and estimated with each: the matching lobe recovers m and
+/// rho_s and explains the photo better than the other; material.json names the lobe used.
+/// Measured (192 px ellipsoid, fast setting, m = 0.1): Beckmann 0.110, GGX 0.106, rho_s within
+/// 0.002; the mismatched lobe's loss 5-6 % higher (its m: 0.110 and 0.152).
+/// At m = 0.1 the analysis disc resolves the whole lobe. Sharper GGX lobes come out rough
+/// (0.02 -> 0.032, 0.05 -> 0.067 at 256 px, default setting): the robust estimator's highlight
+/// patch spans 3 m, Beckmann's extent (robust.rs), and leaves GGX's tail to the coarse disc.
+#[test]
+fn the_estimator_tells_the_lobe_of_a_capture() {
+    let probe = crate::estimate::sample_probe();
+    let truth = Brdf { diffuse_albedo: [0.5, 0.1, 0.1], specular_albedo: 0.04, roughness: 0.1 };
+    let settings = EstimatorSettings::preset(Method::Robust, Speed::Fast);
+    let integrators = LOBES.map(|l| Integrator::with_lobe(&probe, l));
+    let shape = Shape::named("ellipsoid").expect("shape");
+    for (ti, true_integ) in integrators.iter().enumerate() {
+        let (mut photo, mask) = render_shape_supersampled(true_integ, &truth, &shape, 192, 2);
+        swatch::synth::add_shot_noise(&mut photo, &mask, 1000.0, 40 + ti as u64);
+        let losses: Vec<f32> = integrators
+            .iter()
+            .map(|integ| {
+                let est = estimate(&photo, &mask, None, integ, &settings, Path::new("synthetic")).expect("estimate");
+                let loss = est.profile_loss.iter().map(|p| p[1]).fold(f32::INFINITY, f32::min);
+                let b = est.brdf;
+                eprintln!(
+                    "{:?} capture, {:?} estimate: rho_s {:.4} m {:.4} (truth {} {}), loss {loss:.4}",
+                    true_integ.lobe(),
+                    est.lobe,
+                    b.specular_albedo,
+                    b.roughness,
+                    truth.specular_albedo,
+                    truth.roughness
+                );
+                assert_eq!(est.lobe, integ.lobe());
+                let json = swatch::package::MaterialJson::new(
+                    "synthetic",
+                    &est,
+                    &settings,
+                    swatch::package::WhiteBalance { source: "none", gains: [1.0; 3] },
+                    &[],
+                );
+                assert_eq!(json.brdf.model, integ.lobe().model_name());
+                if integ.lobe() == true_integ.lobe() {
+                    let mr = (b.roughness - truth.roughness).abs() / truth.roughness;
+                    assert!(mr < 0.25, "{:?}: m {} for {}", est.lobe, b.roughness, truth.roughness);
+                    assert!((b.specular_albedo - truth.specular_albedo).abs() < 0.01, "{:?}: rho_s {}", est.lobe, b.specular_albedo);
+                }
+                loss
+            })
+            .collect();
+        let other = 1 - ti;
+        assert!(
+            losses[ti] < losses[other],
+            "{:?} capture: matching lobe's loss {} not below the other's {}",
+            LOBES[ti],
+            losses[ti],
+            losses[other]
+        );
+    }
+}
+

@@ -124,6 +124,8 @@ pub struct Frontal {
 pub struct Estimate {
     /// The estimated material.
     pub brdf: Brdf,
+    /// The microfacet lobe it was estimated with (the integrator's).
+    pub lobe: crate::brdf::Lobe,
     /// Loss per roughness value evaluated, sorted by roughness: `[m, loss]`.
     pub profile_loss: Vec<[f32; 2]>,
     /// Every fitted sample, in evaluation order.
@@ -254,6 +256,7 @@ pub fn estimate_prepared(
     timings.insert("total".into(), ms_since(t0));
     Ok(Estimate {
         brdf,
+        lobe: integrator.lobe(),
         profile_loss,
         iterations: fits.iter().map(|f| f.iterations).sum(),
         fits,
