@@ -98,8 +98,9 @@ impl Shape {
     }
 }
 
-/// Renders `shape` with `brdf` under the integrator's probe into a `size x size` image, and the
-/// mask of pixels whose centre and four corners all hit the shape (one sample per pixel).
+/// Renders `shape` with `brdf` and the integrator's lobe ([`Integrator::lobe`]) under its probe
+/// into a `size x size` image, and the mask of pixels whose centre and four corners all hit the
+/// shape (one sample per pixel).
 pub fn render_shape(integrator: &Integrator, brdf: &Brdf, shape: &Shape, size: usize) -> (RgbImage, Mask) {
     render_shape_supersampled(integrator, brdf, shape, size, 1)
 }
