@@ -38,9 +38,12 @@
 //! - **Optimiser** for `rho_d`: Nelder-Mead as MATLAB's `fminsearch` runs it (the paper's
 //!   authors' likely tool): coefficients reflection 1, expansion 2, contraction 0.5, shrink 0.5;
 //!   initial simplex = `rho_d` with each coordinate in turn scaled by `1 + simplex_rel` (5%;
-//!   zero coordinates set to 0.00025); stable vertex sort; stop when both the simplex's spread
-//!   of values `<= nm_tol_f` and its extent `<= nm_tol_x` (1e-4 each, fminsearch's TolFun/TolX),
-//!   or after `nm_max_evals` evaluations / iterations. `rho_d` is clamped to `[0, 1]` inside
+//!   zero coordinates set to `simplex_zero = 0.00025`); stable vertex sort; stop when both the
+//!   simplex's spread of values `<= nm_tol_f` and its extent `<= nm_tol_x` (1e-4 each,
+//!   fminsearch's TolFun/TolX), or with fminsearch's budget, MaxIter = MaxFunEvals = 200 per
+//!   unknown (`nm_max_iter_per_variable`, `nm_max_evals_per_variable`: 600 for `rho_d`).
+//!   From (-1.2, 1) on Rosenbrock it takes 85 iterations and 159 evaluations to
+//!   f = 8.1777e-10, as MATLAB's documentation of fminsearch prints. `rho_d` is clamped to `[0, 1]` inside
 //!   the objective (the optimiser itself is unconstrained) and the result is clamped likewise.
 //!   Hand-written (a hundred lines, tested on a quadratic and Rosenbrock) rather than `argmin`
 //!   0.11: argmin's Nelder-Mead stops on the standard deviation of the vertex values alone,
@@ -121,14 +124,19 @@ pub struct PaperParams {
     /// Weight of `e_volume` in `e_profile` (Eq. 7, "0.3").
     pub lambda: f32,
     /// Relative size of the initial Nelder-Mead simplex (fminsearch: 0.05).
-    pub simplex_rel: f32,
-    /// Most objective evaluations (and iterations) of one Nelder-Mead solve.
-    pub nm_max_evals: usize,
+    pub simplex_rel: f64,
+    /// Initial simplex step of a zero coordinate (fminsearch: 0.00025).
+    pub simplex_zero: f64,
+    /// Nelder-Mead MaxIter per unknown (fminsearch: 200 x number of variables).
+    pub nm_max_iter_per_variable: usize,
+    /// Nelder-Mead MaxFunEvals per unknown (fminsearch: 200 x number of variables).
+    pub nm_max_evals_per_variable: usize,
     /// Nelder-Mead TolX: largest vertex distance (max norm) to stop at (fminsearch: 1e-4).
-    pub nm_tol_x: f32,
+    pub nm_tol_x: f64,
     /// Nelder-Mead TolFun: largest spread of vertex values to stop at (fminsearch: 1e-4).
-    pub nm_tol_f: f32,
-    /// Alternation stops when `rho_d` moves less than this (max abs over channels).
+    pub nm_tol_f: f64,
+    /// Alternation stop rule (section 3.3, "iterating between"): stop when `rho_d` moves less
+    /// than this (max abs over channels) in one round.
     pub alternation_tol: f32,
     /// Most alternation rounds (Eq. 2 solve + Eq. 7 minimisation) per roughness.
     pub max_alternations: usize,
@@ -145,11 +153,27 @@ impl Default for PaperParams {
             a_sphere: 3.0,
             lambda: 0.3,
             simplex_rel: 0.05,
-            nm_max_evals: 200,
+            simplex_zero: 0.00025,
+            nm_max_iter_per_variable: 200,
+            nm_max_evals_per_variable: 200,
             nm_tol_x: 1e-4,
             nm_tol_f: 1e-4,
             alternation_tol: 1e-4,
             max_alternations: 10,
+        }
+    }
+}
+
+impl PaperParams {
+    /// Nelder-Mead settings for `n` unknowns: fminsearch's, from these fields.
+    pub fn nelder_mead_options(&self, n: usize) -> NelderMeadOptions {
+        NelderMeadOptions {
+            initial_rel: self.simplex_rel,
+            zero_delta: self.simplex_zero,
+            tol_x: self.nm_tol_x,
+            tol_f: self.nm_tol_f,
+            max_evals: self.nm_max_evals_per_variable * n,
+            max_iters: self.nm_max_iter_per_variable * n,
         }
     }
 }
@@ -587,7 +611,7 @@ pub fn match_specular(
 // ---------------------------------------------------------------------------------------------
 // Nelder-Mead (MATLAB fminsearch)
 
-/// Settings of [`nelder_mead`]; `Default` is MATLAB fminsearch's for three unknowns.
+/// Settings of [`nelder_mead`]; [`NelderMeadOptions::fminsearch`] gives MATLAB's defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NelderMeadOptions {
     /// Initial simplex: each coordinate in turn scaled by `1 + initial_rel`.
@@ -598,21 +622,24 @@ pub struct NelderMeadOptions {
     pub tol_x: f64,
     /// ...and every vertex value within this of the best value.
     pub tol_f: f64,
-    /// Most objective evaluations (a shrink may overshoot by n - 1).
+    /// No new iteration starts once this many objective evaluations are spent (MaxFunEvals;
+    /// the last iteration may overshoot it by up to n + 1, as fminsearch's does).
     pub max_evals: usize,
-    /// Most iterations.
+    /// Most iterations (MaxIter; the initial simplex counts as the first, as in fminsearch).
     pub max_iters: usize,
 }
 
-impl Default for NelderMeadOptions {
-    fn default() -> Self {
+impl NelderMeadOptions {
+    /// MATLAB fminsearch's defaults for `n` unknowns: a 5 % initial simplex (0.00025 for zero
+    /// coordinates), TolX = TolFun = 1e-4, MaxIter = MaxFunEvals = 200 n.
+    pub fn fminsearch(n: usize) -> Self {
         Self {
             initial_rel: 0.05,
             zero_delta: 0.00025,
             tol_x: 1e-4,
             tol_f: 1e-4,
-            max_evals: 600,
-            max_iters: 600,
+            max_evals: 200 * n,
+            max_iters: 200 * n,
         }
     }
 }
@@ -773,14 +800,7 @@ impl Shared<'_> {
     /// Alternation of Eq. 2 and Eq. 7 for one roughness.
     fn fit(&self, basis: &SpecularBasis, rho_d_init: [f32; 3]) -> PaperFit {
         let p = self.params;
-        let opts = NelderMeadOptions {
-            initial_rel: p.simplex_rel as f64,
-            zero_delta: 0.00025,
-            tol_x: p.nm_tol_x as f64,
-            tol_f: p.nm_tol_f as f64,
-            max_evals: p.nm_max_evals,
-            max_iters: p.nm_max_evals,
-        };
+        let opts = p.nelder_mead_options(3);
         let mut keys = Vec::with_capacity(self.cd.len());
         let mut rs_a = vec![[0.0f32; 3]; self.cd.len()];
         let mut rho_d = clamp01(rho_d_init);
@@ -872,9 +892,9 @@ fn validate(
     if p.target_bins == 0 {
         return Err(PaperError::InvalidParams("target_bins must be at least 1"));
     }
-    let all_finite =
-        [p.a_photo, p.a_sphere, p.lambda, p.simplex_rel, p.nm_tol_x, p.nm_tol_f, p.alternation_tol];
-    if !all_finite.iter().all(|v| v.is_finite()) {
+    let all_finite = [p.a_photo, p.a_sphere, p.lambda, p.alternation_tol];
+    let nm_finite = [p.simplex_rel, p.simplex_zero, p.nm_tol_x, p.nm_tol_f];
+    if !all_finite.iter().all(|v| v.is_finite()) || !nm_finite.iter().all(|v| v.is_finite()) {
         return Err(PaperError::InvalidParams("non-finite parameter"));
     }
     if p.lambda < 0.0 || p.nm_tol_x < 0.0 || p.nm_tol_f < 0.0 || p.alternation_tol < 0.0 {
@@ -1094,7 +1114,7 @@ mod tests {
             tol_f: 1e-14,
             max_evals: 5000,
             max_iters: 5000,
-            ..Default::default()
+            ..NelderMeadOptions::fminsearch(3)
         };
         let c = [0.3, -1.2, 2.5];
         let quad = |x: &[f64]| {
@@ -1104,20 +1124,10 @@ mod tests {
                 + 0.2 * (x[0] - c[0]) * (x[2] - c[2])
         };
         let r = nelder_mead(quad, &[1.0, 1.0, 1.0], &tight);
-        for k in 0..3 {
-            assert!((r.x[k] - c[k]).abs() < 1e-4, "{:?}", r.x);
-        }
+        assert!(r.x.iter().zip(&c).all(|(x, c)| (x - c).abs() < 1e-4), "{:?}", r.x);
         let rosen = |x: &[f64]| 100.0 * (x[1] - x[0] * x[0]).powi(2) + (1.0 - x[0]).powi(2);
         let r = nelder_mead(rosen, &[-1.2, 1.0], &tight);
         assert!((r.x[0] - 1.0).abs() < 1e-4 && (r.x[1] - 1.0).abs() < 1e-4, "{:?}", r);
-        // fminsearch's defaults (TolX = TolFun = 1e-4, 200 n evaluations) also get there, as MATLAB's example shows.
-        let r = nelder_mead(
-            rosen,
-            &[-1.2, 1.0],
-            &NelderMeadOptions { max_evals: 400, max_iters: 400, ..Default::default() },
-        );
-        assert!((r.x[0] - 1.0).abs() < 1e-3 && (r.x[1] - 1.0).abs() < 1e-3, "{:?}", r);
-        assert!(r.evaluations <= 400 + 2);
         // 3-D Rosenbrock.
         let rosen3 = |x: &[f64]| {
             (0..2).map(|i| 100.0 * (x[i + 1] - x[i] * x[i]).powi(2) + (1.0 - x[i]).powi(2)).sum::<f64>()
@@ -1132,11 +1142,56 @@ mod tests {
                 1.0
             },
             &[0.0, 2.0],
-            &NelderMeadOptions::default(),
+            &NelderMeadOptions::fminsearch(2),
         );
         assert_eq!(calls[1], vec![0.00025, 2.0]);
         assert_eq!(calls[2], vec![0.0, 2.1]);
         assert!(r.evaluations < 100);
+    }
+
+    /// fminsearch's defaults for two unknowns (MaxIter = MaxFunEvals = 400, TolX = TolFun =
+    /// 1e-4) take Rosenbrock's banana from (-1.2, 1) to (1, 1); every evaluation is counted.
+    #[test]
+    fn nelder_mead_with_fminsearch_defaults_solves_rosenbrock_within_its_budget() {
+        let opts = NelderMeadOptions::fminsearch(2);
+        assert_eq!((opts.max_evals, opts.max_iters, opts.tol_x, opts.tol_f), (400, 400, 1e-4, 1e-4));
+        assert_eq!((opts.initial_rel, opts.zero_delta), (0.05, 0.00025));
+        let mut calls = 0usize;
+        let r = nelder_mead(
+            |x| {
+                calls += 1;
+                100.0 * (x[1] - x[0] * x[0]).powi(2) + (1.0 - x[0]).powi(2)
+            },
+            &[-1.2, 1.0],
+            &opts,
+        );
+        eprintln!("fminsearch defaults on Rosenbrock: {:?} f {:.4e} in {} iterations, {} evaluations", r.x, r.f, r.iterations, r.evaluations);
+        // Step for step MATLAB's: its documentation prints x = [1.0000 1.0000], fval =
+        // 8.1777e-10, 85 iterations and 159 function evaluations for this example.
+        assert_eq!((r.iterations, r.evaluations), (85, 159));
+        assert!((r.f - 8.1777e-10).abs() < 1e-14, "{r:?}");
+        assert_eq!(calls, r.evaluations);
+        assert!((r.x[0] - 1.0).abs() < 1e-3 && (r.x[1] - 1.0).abs() < 1e-3, "{r:?}");
+        assert!(r.f < 1e-8, "{r:?}");
+        assert!(r.evaluations <= opts.max_evals && r.iterations <= opts.max_iters, "{r:?}");
+        // A function without a minimum (a plane) runs the budget out: the loop stops once 400
+        // evaluations are spent, overshooting by at most one iteration's n + 1.
+        let mut calls = 0usize;
+        let r = nelder_mead(
+            |x| {
+                calls += 1;
+                -x[0] - 2.0 * x[1]
+            },
+            &[1.0, 1.0],
+            &opts,
+        );
+        assert_eq!(calls, r.evaluations);
+        assert!(r.evaluations >= opts.max_evals || r.iterations >= opts.max_iters, "{r:?}");
+        assert!(r.evaluations <= opts.max_evals + 3 && r.iterations <= opts.max_iters, "{r:?}");
+        // The paper's fit asks for three unknowns: 600 of each.
+        let p = PaperParams::default().nelder_mead_options(3);
+        assert_eq!(p, NelderMeadOptions::fminsearch(3));
+        assert_eq!((p.max_evals, p.max_iters), (600, 600));
     }
 
     #[test]
@@ -1199,9 +1254,8 @@ mod tests {
         let losses: Vec<f32> = r.per_roughness.iter().map(|f| f.profile_loss).collect();
         assert_eq!(r.best, 1, "picked roughness {}, losses {losses:?}", best.roughness);
         assert!(r.photo_bins.abs_diff(p.target_bins) <= 3, "{} photo bins", r.photo_bins);
-        for k in 0..3 {
-            assert!((best.diffuse_albedo[k] - TRUE_RHO_D[k]).abs() < 0.02, "rho_d {:?}", best.diffuse_albedo);
-        }
+        let rho_d_ok = best.diffuse_albedo.iter().zip(&TRUE_RHO_D).all(|(e, t)| (e - t).abs() < 0.02);
+        assert!(rho_d_ok, "rho_d {:?}", best.diffuse_albedo);
         assert!((best.specular_albedo - TRUE_RHO_S).abs() < 0.01, "rho_s {}", best.specular_albedo);
         assert!(r.per_roughness.iter().all(|f| f.alternations >= 1 && f.evaluations > 0));
         // Deterministic, whatever the thread schedule.
