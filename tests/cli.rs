@@ -74,9 +74,29 @@ fn paper_method_records_every_open_choice() {
     let j = material(&out);
     assert_eq!(j["estimator"]["method"], "paper");
     let p = &j["estimator"]["paper"];
-    for key in ["intensity", "top_k", "sphere_statistic", "target_bins", "a_photo", "a_sphere", "lambda", "simplex_rel"] {
+    for key in [
+        "sphere_diameter",
+        "roughness_values",
+        "intensity",
+        "top_k",
+        "sphere_statistic",
+        "target_bins",
+        "a_photo",
+        "a_sphere",
+        "lambda",
+        "simplex_rel",
+        "simplex_zero",
+        "nm_max_iter_per_variable",
+        "nm_max_evals_per_variable",
+        "nm_tol_x",
+        "nm_tol_f",
+        "alternation_tol",
+        "max_alternations",
+    ] {
         assert!(!p[key].is_null(), "paper parameter {key} missing: {p}");
     }
+    // The paper method takes no speed preset, and says so.
+    assert!(j["estimator"]["speed"].is_null(), "{}", j["estimator"]);
     assert!(j["estimator"]["sphere_diameter"].as_u64().unwrap() > 0);
     assert_eq!(j["diagnostics"]["diffuse_init_strategy"], "frontal");
 }

@@ -8,6 +8,7 @@ mod estimate;
 mod hdr;
 mod io;
 mod lobe;
+mod paper;
 mod probe;
 mod process;
 mod render;

@@ -51,11 +51,13 @@ pub enum Speed {
 pub struct EstimatorSettings {
     /// Estimator.
     pub method: Method,
-    /// Speed preset these values came from.
-    pub speed: Speed,
-    /// Analysis-sphere diameter in pixels (its pixel count is about 0.785 d^2).
+    /// Speed preset these values came from; none for `paper`, which ignores `--speed`.
+    pub speed: Option<Speed>,
+    /// Analysis-sphere diameter in pixels (its pixel count is about 0.785 d^2); `paper` reads
+    /// `paper.sphere_diameter` (its preset copies it here).
     pub sphere_diameter: usize,
-    /// Number of log-spaced roughness values over [0.005, 0.3].
+    /// Number of log-spaced roughness values over [0.005, 0.3]; `paper` reads
+    /// `paper.roughness_values` (its preset copies it here).
     pub roughness_grid: usize,
     /// Photo prefilter.
     pub prefilter: PrefilterParams,
@@ -66,8 +68,21 @@ pub struct EstimatorSettings {
 }
 
 impl EstimatorSettings {
-    /// Settings of a speed preset for `method`.
+    /// Settings of a speed preset for `method`; `paper` takes everything from
+    /// [`paper::PaperParams`] whatever `speed` says.
     pub fn preset(method: Method, speed: Speed) -> Self {
+        if method == Method::Paper {
+            let paper = paper::PaperParams::default();
+            return Self {
+                method,
+                speed: None,
+                sphere_diameter: paper.sphere_diameter,
+                roughness_grid: paper.roughness_values,
+                prefilter: PrefilterParams::default(),
+                robust: RobustParams::default(),
+                paper,
+            };
+        }
         let (sphere_diameter, roughness_grid, refine, photo_points, anchor_starts) = match speed {
             Speed::Fast => (32, 7, 3, 1000, 2),
             Speed::Default => (44, 9, 5, 1500, 4),
@@ -81,7 +96,7 @@ impl EstimatorSettings {
         };
         Self {
             method,
-            speed,
+            speed: Some(speed),
             sphere_diameter,
             roughness_grid,
             prefilter: PrefilterParams::default(),
@@ -197,7 +212,11 @@ pub fn estimate_prepared(
     let mut timings = BTreeMap::new();
     let t0 = Instant::now();
     let t = Instant::now();
-    let sphere = AnalysisSphere::new(settings.sphere_diameter.max(8));
+    let (diameter, grid) = match settings.method {
+        Method::Robust => (settings.sphere_diameter, roughness_grid(settings.roughness_grid)),
+        Method::Paper => (settings.paper.sphere_diameter, settings.paper.roughness_grid()),
+    };
+    let sphere = AnalysisSphere::new(diameter.max(8));
     let base_cd = diffuse_basis(integrator, &sphere.normals);
     let (diffuse_init, strategy) = match frontal {
         Some(f) => (init::from_frontal(&frontal_pixels(prepared, f), integrator.diffuse(Vec3::Z)), "frontal"),
@@ -207,7 +226,6 @@ pub fn estimate_prepared(
 
     let mut warnings = warnings::photo_warnings(prepared);
     warnings.extend(warnings::probe_warnings(integrator));
-    let grid = roughness_grid(settings.roughness_grid);
     let t = Instant::now();
     let (fits, highlight) = match settings.method {
         Method::Robust => robust_search(prepared, integrator, &sphere, &base_cd, &grid, diffuse_init, settings, &mut timings),

@@ -11,7 +11,11 @@
 //! dominating, Nelder-Mead stalling on a piecewise-constant loss). Nothing here corrects that.
 //!
 //! Every point the paper leaves open is a named field of [`PaperParams`] (recorded in
-//! material.json); the literal readings taken by default are:
+//! material.json), and the method reads nothing else: `--speed` does not apply to it. The
+//! literal readings taken by default are:
+//! - **Analysis sphere and roughness grid** (section 3.3 names neither a size nor a count):
+//!   the pixel centres of a `sphere_diameter = 44` px disc; `roughness_values = 9` log-spaced
+//!   over the paper's [0.005, 0.3].
 //! - **Intensity** (Eq. 2): `(R + G + B) / 3` ([`Intensity::MeanRgb`]); Rec. 709 luminance on request.
 //! - **Photo statistic** (Eq. 2, "we average out several (10-20) highest intensity pixels"):
 //!   mean intensity of the `top_k = 15` brightest photo pixels. **Sphere statistic**: the
@@ -105,10 +109,17 @@ pub enum SphereStat {
     TopKMean,
 }
 
-/// Every choice section 3.3 leaves open, named so it can be recorded in material.json.
+/// Every choice section 3.3 leaves open, named so it can be recorded in material.json. The
+/// paper method reads its sphere and roughness grid from here alone: `--speed` does not apply.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 #[serde(default)]
 pub struct PaperParams {
+    /// Analysis-sphere (disc) diameter in pixels: its pixel-centre normals make the rendered
+    /// histograms of Eq. 3-4 and the automatic diffuse initialisation (the paper gives no size).
+    pub sphere_diameter: usize,
+    /// Number of candidate roughness values, log-spaced over the paper's [0.005, 0.3]
+    /// (section 3.3 names the range, not the count or the spacing).
+    pub roughness_values: usize,
     /// Intensity used by maximum-intensity matching (Eq. 2).
     pub intensity: Intensity,
     /// Photo statistic = mean intensity of the `top_k` brightest photo pixels (Eq. 2, "10-20").
@@ -145,6 +156,8 @@ pub struct PaperParams {
 impl Default for PaperParams {
     fn default() -> Self {
         Self {
+            sphere_diameter: 44,
+            roughness_values: 9,
             intensity: Intensity::MeanRgb,
             top_k: 15,
             sphere_statistic: SphereStat::Max,
@@ -165,6 +178,11 @@ impl Default for PaperParams {
 }
 
 impl PaperParams {
+    /// The candidate roughness values (`roughness_values` log-spaced over [0.005, 0.3]).
+    pub fn roughness_grid(&self) -> Vec<f32> {
+        super::roughness_grid(self.roughness_values)
+    }
+
     /// Nelder-Mead settings for `n` unknowns: fminsearch's, from these fields.
     pub fn nelder_mead_options(&self, n: usize) -> NelderMeadOptions {
         NelderMeadOptions {
