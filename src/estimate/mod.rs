@@ -231,9 +231,10 @@ pub fn estimate_prepared(
         Method::Robust => robust_search(prepared, integrator, &sphere, &base_cd, &grid, diffuse_init, settings, &mut timings),
         Method::Paper => {
             let bases: Vec<_> = grid.par_iter().map(|&m| specular_basis(integrator, &sphere.normals, m)).collect();
+            let peaks: Vec<_> = grid.iter().map(|&m| paper::peak_samples(integrator, m, &settings.paper)).collect();
             timings.insert("render".into(), ms_since(t));
             let t = Instant::now();
-            let r = paper::estimate_paper(&prepared.pixels, &base_cd, &bases, diffuse_init, &settings.paper)
+            let r = paper::estimate_paper(&prepared.pixels, &base_cd, &bases, &peaks, diffuse_init, &settings.paper)
                 .map_err(|e| Error::Usage(format!("paper estimator: {e}")))?;
             timings.insert("fit".into(), ms_since(t));
             let fits = r

@@ -1,10 +1,11 @@
 //! The literal recipe of Lin, Peers and Ghosh (EGSR 2019), section 3.3 (`--method paper`):
 //! for every candidate roughness, alternate maximum-intensity matching (Eq. 2) for the specular
 //! albedo with colour-profile matching (Eq. 3-7) for the diffuse albedo, then pick the roughness
-//! whose profile matches best (Eq. 8). A pure function over prepared data: the prefiltered
-//! in-mask photo pixels, the diffuse convolution `cd` of the analysis sphere and its specular
-//! bases. No I/O, no OpenCV, no randomness; the per-roughness loop runs in parallel (rayon) and
-//! gives the same result whatever the thread count.
+//! whose profile matches best (Eq. 8). [`estimate_paper`] is a pure function over prepared
+//! data: the prefiltered in-mask photo pixels, the diffuse convolution `cd` of the analysis
+//! sphere, its specular bases and the highlight patches of [`peak_samples`] (the one part that
+//! renders, with the integrator). No I/O, no OpenCV, no randomness; the per-roughness loop runs
+//! in parallel (rayon) and gives the same result whatever the thread count.
 //!
 //! It is kept for comparison with swatch's default estimator; `shared/notes/estimator-findings.md`
 //! measures why this recipe is fragile (density-dependent maximum statistic, `e_volume`
@@ -19,8 +20,13 @@
 //! - **Intensity** (Eq. 2): `(R + G + B) / 3` ([`Intensity::MeanRgb`]); Rec. 709 luminance on request.
 //! - **Photo statistic** (Eq. 2, "we average out several (10-20) highest intensity pixels"):
 //!   mean intensity of the `top_k = 15` brightest photo pixels. **Sphere statistic**: the
-//!   maximum intensity over the sphere samples, as `max(r)` reads ([`SphereStat::Max`]); the
-//!   same top-k mean on request. Both are convex, piecewise-linear functions of `rho_s`
+//!   maximum intensity over the sphere, as `max(r)` reads ([`SphereStat::Max`]), on samples
+//!   that resolve the lobe: the disc plus, for this maximum only, dense patches of normals
+//!   (m / 8 apart over +-m, `peak_half_width`, `peak_points`) around the `peak_lights = 4`
+//!   bright-texel half vectors where the specular radiance is highest. The disc's pixel centres
+//!   alone are 0.05 rad apart and miss a sharp highlight's peak (62-99.8 % low for m <= 0.03
+//!   under a small sun, `tests/paper.rs`); the histograms stay on the disc. The same top-k mean
+//!   (on the disc) on request. Both are convex, piecewise-linear functions of `rho_s`
 //!   (intensity is linear; non-decreasing when `cs_a >= 0`), so `stat(rho_s) = P` is solved by bisection on `[0, 1]` to
 //!   1e-9 and then exactly on the active linear piece; `rho_s` is clamped to 0 (sphere already
 //!   too bright at `rho_s = 0`) or 1 (too dim at `rho_s = 1`) when there is no solution.
@@ -66,7 +72,10 @@
 //! Errors instead of panics: an empty photo, an empty sphere, no roughness values, mismatched
 //! basis lengths, non-finite inputs or out-of-range parameters give a [`PaperError`].
 
-use crate::render::sphere::SpecularBasis;
+use crate::render::envmap::BrightTexel;
+use crate::render::sphere::{patch_normals, SpecularBasis};
+use crate::render::{diffuse_basis, specular_basis, Integrator};
+use glam::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -126,6 +135,15 @@ pub struct PaperParams {
     pub top_k: usize,
     /// Sphere statistic matched to the photo statistic (Eq. 2).
     pub sphere_statistic: SphereStat,
+    /// Highlight patches for the sphere's maximum (Eq. 2's `max(r)`, [`SphereStat::Max`]
+    /// only): of the bright probe texels' half vectors (view +z), the this many where the
+    /// specular radiance is highest get a dense patch of normals ([`peak_samples`]).
+    pub peak_lights: usize,
+    /// Half-width of each highlight patch, in units of the roughness m (radians of normal).
+    pub peak_half_width: f32,
+    /// Normals per side of each highlight patch: spacing `2 peak_half_width m / (peak_points - 1)`
+    /// (m / 8 by default), far below the lobe's width; 1 = the half vector alone.
+    pub peak_points: usize,
     /// Number of occupied photo bins the bin size is bisected for (section 3.3, "500").
     pub target_bins: usize,
     /// Sigmoid offset `a_I` for photo-only bins (Eq. 5-6, "c = 6").
@@ -161,6 +179,9 @@ impl Default for PaperParams {
             intensity: Intensity::MeanRgb,
             top_k: 15,
             sphere_statistic: SphereStat::Max,
+            peak_lights: 4,
+            peak_half_width: 1.0,
+            peak_points: 17,
             target_bins: 500,
             a_photo: 6.0,
             a_sphere: 3.0,
@@ -262,6 +283,14 @@ pub enum PaperError {
         cs_a: usize,
         /// Length of its `cs_b`.
         cs_b: usize,
+    },
+    /// Highlight patches that are neither absent nor one per basis, or of unequal lengths.
+    #[error("{peaks} highlight patches for {bases} specular bases (want none or one per basis, each of equal lengths)")]
+    PeakMismatch {
+        /// Number of bases.
+        bases: usize,
+        /// Number of highlight patches.
+        peaks: usize,
     },
     /// A NaN or infinite input value.
     #[error("non-finite value in {0}")]
@@ -548,22 +577,76 @@ pub fn photo_statistic(photo: &[[f32; 3]], intensity: Intensity, top_k: usize) -
     top_k_mean(&mut v, top_k)
 }
 
+/// Extra normals of the analysis sphere that enter its maximum only (Eq. 2's `max(r)` with
+/// [`SphereStat::Max`]), never the histograms: dense patches around the bright texels' half
+/// vectors, where the disc's pixel centres would miss the peak of a sharp lobe. Radiance of
+/// sample i is `rho_d * cd[i] + rho_s * cs_a[i] + cs_b[i]`, as on the disc.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PeakSamples {
+    /// Diffuse convolution per sample.
+    pub cd: Vec<[f32; 3]>,
+    /// Specular part proportional to rho_s per sample.
+    pub cs_a: Vec<[f32; 3]>,
+    /// Specular part independent of rho_s per sample.
+    pub cs_b: Vec<[f32; 3]>,
+}
+
+/// Candidate centres of the highlight patches for roughness `m`: the half vectors (view +z) of
+/// the texels of `bright` (brightest first) that face the camera, one skipped when it lies
+/// within half a patch (`peak_half_width * m / 2`) of a kept one.
+pub fn peak_candidates(bright: &[BrightTexel], m: f32, p: &PaperParams) -> Vec<Vec3> {
+    let min_gap = 0.5 * p.peak_half_width * m.max(crate::brdf::MIN_ROUGHNESS);
+    let mut centres: Vec<Vec3> = Vec::new();
+    for b in bright {
+        let h = (b.dir + Vec3::Z).normalize_or_zero();
+        if h.z > 0.0 && centres.iter().all(|c| c.dot(h).clamp(-1.0, 1.0).acos() > min_gap) {
+            centres.push(h);
+        }
+    }
+    centres
+}
+
+/// The highlight patches for roughness `m`, shaded under `integrator`: of the
+/// [`peak_candidates`], the `peak_lights` whose specular radiance (`intensity` of
+/// `cs_a + cs_b`) is highest each get a `peak_points x peak_points` grid of normals spanning
+/// `+-peak_half_width * m` around them (normals facing away dropped).
+pub fn peak_samples(integrator: &Integrator, m: f32, p: &PaperParams) -> PeakSamples {
+    let candidates = peak_candidates(&integrator.environment().bright, m, p);
+    let at = specular_basis(integrator, &candidates, m);
+    let mut order: Vec<usize> = (0..candidates.len()).collect();
+    let score = |i: usize| p.intensity.of(std::array::from_fn(|k| at.cs_a[i][k] + at.cs_b[i][k]));
+    order.sort_by(|&i, &j| score(j).total_cmp(&score(i)));
+    let half = p.peak_half_width * m.max(crate::brdf::MIN_ROUGHNESS);
+    let normals: Vec<Vec3> = order
+        .iter()
+        .take(p.peak_lights)
+        .flat_map(|&i| patch_normals(candidates[i], half, p.peak_points))
+        .filter(|n| n.z > 0.0)
+        .collect();
+    let basis = specular_basis(integrator, &normals, m);
+    PeakSamples { cd: diffuse_basis(integrator, &normals), cs_a: basis.cs_a, cs_b: basis.cs_b }
+}
+
 /// Solves Eq. 2 for `rho_s` in `[0, 1]` given `rho_d`: the sphere statistic of
 /// `rho_d * cd + rho_s * cs_a + cs_b` equals `target` (the photo statistic); clamped to 0 or 1
-/// when no `rho_s` in `[0, 1]` reaches it.
+/// when no `rho_s` in `[0, 1]` reaches it. `peak`'s samples join the disc's for
+/// [`SphereStat::Max`]; [`SphereStat::TopKMean`] stays on the disc, whose sampling density is
+/// the statistic's. Intensity, statistic and `top_k` come from `p`.
 pub fn match_specular(
     target: f64,
     cd: &[[f32; 3]],
     basis: &SpecularBasis,
+    peak: Option<&PeakSamples>,
     rho_d: [f32; 3],
-    intensity: Intensity,
-    stat: SphereStat,
-    top_k: usize,
+    p: &PaperParams,
 ) -> f32 {
+    let (intensity, stat, top_k) = (p.intensity, p.sphere_statistic, p.top_k);
     // Intensity is linear: the intensity of sample i is alpha_i + beta_i * rho_s.
+    let peak = peak.filter(|_| stat == SphereStat::Max);
     let (alpha, beta): (Vec<f64>, Vec<f64>) = cd
         .iter()
         .zip(basis.cs_a.iter().zip(&basis.cs_b))
+        .chain(peak.into_iter().flat_map(|p| p.cd.iter().zip(p.cs_a.iter().zip(&p.cs_b))))
         .map(|(d, (a, b))| {
             let fixed: [f32; 3] = std::array::from_fn(|k| rho_d[k] * d[k] + b[k]);
             (intensity.of(fixed), intensity.of(*a))
@@ -810,13 +893,12 @@ impl Shared<'_> {
         profile_from_sorted(&self.photo_hist, keys, &self.weights, self.params.lambda as f64)
     }
 
-    fn rho_s(&self, basis: &SpecularBasis, rho_d: [f32; 3]) -> f32 {
-        let p = self.params;
-        match_specular(self.target, self.cd, basis, rho_d, p.intensity, p.sphere_statistic, p.top_k)
+    fn rho_s(&self, basis: &SpecularBasis, peak: Option<&PeakSamples>, rho_d: [f32; 3]) -> f32 {
+        match_specular(self.target, self.cd, basis, peak, rho_d, self.params)
     }
 
-    /// Alternation of Eq. 2 and Eq. 7 for one roughness.
-    fn fit(&self, basis: &SpecularBasis, rho_d_init: [f32; 3]) -> PaperFit {
+    /// Alternation of Eq. 2 and Eq. 7 for one roughness (`peak`: its highlight patches).
+    fn fit(&self, basis: &SpecularBasis, peak: Option<&PeakSamples>, rho_d_init: [f32; 3]) -> PaperFit {
         let p = self.params;
         let opts = p.nelder_mead_options(3);
         let mut keys = Vec::with_capacity(self.cd.len());
@@ -824,7 +906,7 @@ impl Shared<'_> {
         let mut rho_d = clamp01(rho_d_init);
         let (mut alternations, mut evaluations) = (0, 0);
         while alternations < p.max_alternations {
-            let rho_s = self.rho_s(basis, rho_d);
+            let rho_s = self.rho_s(basis, peak, rho_d);
             for (o, a) in rs_a.iter_mut().zip(&basis.cs_a) {
                 *o = a.map(|v| rho_s * v);
             }
@@ -846,7 +928,7 @@ impl Shared<'_> {
                 break;
             }
         }
-        let rho_s = self.rho_s(basis, rho_d);
+        let rho_s = self.rho_s(basis, peak, rho_d);
         for (o, a) in rs_a.iter_mut().zip(&basis.cs_a) {
             *o = a.map(|v| rho_s * v);
         }
@@ -869,6 +951,7 @@ fn validate(
     photo: &[[f32; 3]],
     cd: &[[f32; 3]],
     bases: &[SpecularBasis],
+    peaks: &[PeakSamples],
     rho_d_init: [f32; 3],
     p: &PaperParams,
 ) -> Result<(), PaperError> {
@@ -891,7 +974,14 @@ fn validate(
             });
         }
     }
+    let peaks_consistent = peaks.iter().all(|k| k.cs_a.len() == k.cd.len() && k.cs_b.len() == k.cd.len());
+    if !(peaks.is_empty() || peaks.len() == bases.len()) || !peaks_consistent {
+        return Err(PaperError::PeakMismatch { bases: bases.len(), peaks: peaks.len() });
+    }
     let finite = |s: &[[f32; 3]]| s.iter().all(|c| c.iter().all(|v| v.is_finite()));
+    if !peaks.iter().all(|k| finite(&k.cd) && finite(&k.cs_a) && finite(&k.cs_b)) {
+        return Err(PaperError::NonFinite("a highlight patch"));
+    }
     if !finite(photo) {
         return Err(PaperError::NonFinite("the photo"));
     }
@@ -910,7 +1000,7 @@ fn validate(
     if p.target_bins == 0 {
         return Err(PaperError::InvalidParams("target_bins must be at least 1"));
     }
-    let all_finite = [p.a_photo, p.a_sphere, p.lambda, p.alternation_tol];
+    let all_finite = [p.a_photo, p.a_sphere, p.lambda, p.alternation_tol, p.peak_half_width];
     let nm_finite = [p.simplex_rel, p.simplex_zero, p.nm_tol_x, p.nm_tol_f];
     if !all_finite.iter().all(|v| v.is_finite()) || !nm_finite.iter().all(|v| v.is_finite()) {
         return Err(PaperError::InvalidParams("non-finite parameter"));
@@ -924,15 +1014,17 @@ fn validate(
 /// The paper's estimator (section 3.3): per roughness basis, Eq. 2 / Eq. 7 alternation from
 /// `rho_d_init`; then Eq. 8, the lowest `e_profile`. `photo` holds the prefiltered in-mask photo
 /// pixels (linear radiance); sphere sample `i` of basis `s` has radiance
-/// `rho_d * cd[i] + rho_s * s.cs_a[i] + s.cs_b[i]`.
+/// `rho_d * cd[i] + rho_s * s.cs_a[i] + s.cs_b[i]`. `peaks` holds each basis's highlight patches
+/// ([`peak_samples`], same order), which join the disc for Eq. 2's maximum only; empty for none.
 pub fn estimate_paper(
     photo: &[[f32; 3]],
     cd: &[[f32; 3]],
     bases: &[SpecularBasis],
+    peaks: &[PeakSamples],
     rho_d_init: [f32; 3],
     params: &PaperParams,
 ) -> Result<PaperResult, PaperError> {
-    validate(photo, cd, bases, rho_d_init, params)?;
+    validate(photo, cd, bases, peaks, rho_d_init, params)?;
     let (bin_size, photo_bins) = choose_bin_size(photo, params.target_bins);
     let shared = Shared {
         photo_hist: Histogram::new(photo, bin_size),
@@ -941,7 +1033,8 @@ pub fn estimate_paper(
         cd,
         params,
     };
-    let per_roughness: Vec<PaperFit> = bases.par_iter().map(|b| shared.fit(b, rho_d_init)).collect();
+    let per_roughness: Vec<PaperFit> =
+        bases.par_iter().enumerate().map(|(i, b)| shared.fit(b, peaks.get(i), rho_d_init)).collect();
     let best = per_roughness
         .iter()
         .enumerate()
@@ -1103,6 +1196,7 @@ mod tests {
         let rho_d = [0.3, 0.2, 0.1];
         for &intensity in &[Intensity::MeanRgb, Intensity::Luminance] {
             for &stat in &[SphereStat::Max, SphereStat::TopKMean] {
+                let p = PaperParams { intensity, sphere_statistic: stat, top_k: 15, ..PaperParams::default() };
                 let stat_of = |rho_s: f32| {
                     let mut v: Vec<f64> =
                         basis.radiance(&cd, rho_d, rho_s).iter().map(|&c| intensity.of(c)).collect();
@@ -1113,16 +1207,35 @@ mod tests {
                 };
                 for &truth in &[0.0371f32, 0.2, 0.77] {
                     let target = stat_of(truth);
-                    let got = match_specular(target, &cd, basis, rho_d, intensity, stat, 15);
+                    let got = match_specular(target, &cd, basis, None, rho_d, &p);
                     assert!((got - truth).abs() < 2e-6, "{intensity:?} {stat:?}: {got} vs {truth}");
                     let back = stat_of(got);
                     assert!((back - target).abs() < 1e-5 * target, "{back} vs {target}");
                 }
                 // Too dim even at rho_s = 0: clamp to 0. Too bright even at 1: clamp to 1.
-                assert_eq!(match_specular(stat_of(0.0) * 0.5, &cd, basis, rho_d, intensity, stat, 15), 0.0);
-                assert_eq!(match_specular(stat_of(1.0) * 2.0, &cd, basis, rho_d, intensity, stat, 15), 1.0);
+                assert_eq!(match_specular(stat_of(0.0) * 0.5, &cd, basis, None, rho_d, &p), 0.0);
+                assert_eq!(match_specular(stat_of(1.0) * 2.0, &cd, basis, None, rho_d, &p), 1.0);
             }
         }
+        // A highlight patch brighter than the disc's peak raises the maximum (a lower rho_s
+        // reaches the same target) and leaves the top-k mean alone.
+        let target = 5.0;
+        let peak = PeakSamples {
+            cd: vec![cd[0]],
+            cs_a: vec![basis.cs_a.iter().copied().fold([0.0; 3], |m, c| std::array::from_fn(|k| m[k].max(2.0 * c[k])))],
+            cs_b: vec![[0.0; 3]],
+        };
+        let max = PaperParams::default();
+        let (disc, patched) = (
+            match_specular(target, &cd, basis, None, rho_d, &max),
+            match_specular(target, &cd, basis, Some(&peak), rho_d, &max),
+        );
+        assert!(patched < disc, "with the patch {patched}, without {disc}");
+        let top = PaperParams { sphere_statistic: SphereStat::TopKMean, ..max };
+        assert_eq!(
+            match_specular(target, &cd, basis, Some(&peak), rho_d, &top),
+            match_specular(target, &cd, basis, None, rho_d, &top)
+        );
     }
 
     #[test]
@@ -1217,24 +1330,24 @@ mod tests {
         let (cd, bases) = synthetic(50, &[0.02]);
         let p = PaperParams::default();
         let photo = vec![[0.1f32; 3]; 10];
-        assert_eq!(estimate_paper(&[], &cd, &bases, [0.5; 3], &p), Err(PaperError::EmptyPhoto));
-        assert_eq!(estimate_paper(&photo, &[], &bases, [0.5; 3], &p), Err(PaperError::EmptySphere));
-        assert_eq!(estimate_paper(&photo, &cd, &[], [0.5; 3], &p), Err(PaperError::NoRoughness));
+        assert_eq!(estimate_paper(&[], &cd, &bases, &[], [0.5; 3], &p), Err(PaperError::EmptyPhoto));
+        assert_eq!(estimate_paper(&photo, &[], &bases, &[], [0.5; 3], &p), Err(PaperError::EmptySphere));
+        assert_eq!(estimate_paper(&photo, &cd, &[], &[], [0.5; 3], &p), Err(PaperError::NoRoughness));
         assert!(matches!(
-            estimate_paper(&photo, &cd[..10], &bases, [0.5; 3], &p),
+            estimate_paper(&photo, &cd[..10], &bases, &[], [0.5; 3], &p),
             Err(PaperError::LengthMismatch { .. })
         ));
         assert!(matches!(
-            estimate_paper(&[[f32::NAN; 3]], &cd, &bases, [0.5; 3], &p),
+            estimate_paper(&[[f32::NAN; 3]], &cd, &bases, &[], [0.5; 3], &p),
             Err(PaperError::NonFinite(_))
         ));
         let bad = PaperParams { top_k: 0, ..PaperParams::default() };
         assert!(matches!(
-            estimate_paper(&photo, &cd, &bases, [0.5; 3], &bad),
+            estimate_paper(&photo, &cd, &bases, &[], [0.5; 3], &bad),
             Err(PaperError::InvalidParams(_))
         ));
         // A constant photo still runs.
-        let r = estimate_paper(&photo, &cd, &bases, [0.5; 3], &p).expect("runs");
+        let r = estimate_paper(&photo, &cd, &bases, &[], [0.5; 3], &p).expect("runs");
         assert_eq!(r.per_roughness.len(), 1);
         // Params round-trip through JSON, and partial JSON fills in defaults.
         let json = serde_json::to_string(&p).expect("serialise");
@@ -1267,7 +1380,7 @@ mod tests {
         let photo = subset_photo(&cd, &bases[1], 12345);
         let init = [TRUE_RHO_D[0] - 0.01, TRUE_RHO_D[1] + 0.01, TRUE_RHO_D[2] + 0.01];
         let p = PaperParams::default();
-        let r = estimate_paper(&photo, &cd, &bases, init, &p).expect("runs");
+        let r = estimate_paper(&photo, &cd, &bases, &[], init, &p).expect("runs");
         let best = r.best_fit();
         let losses: Vec<f32> = r.per_roughness.iter().map(|f| f.profile_loss).collect();
         assert_eq!(r.best, 1, "picked roughness {}, losses {losses:?}", best.roughness);
@@ -1277,7 +1390,7 @@ mod tests {
         assert!((best.specular_albedo - TRUE_RHO_S).abs() < 0.01, "rho_s {}", best.specular_albedo);
         assert!(r.per_roughness.iter().all(|f| f.alternations >= 1 && f.evaluations > 0));
         // Deterministic, whatever the thread schedule.
-        assert_eq!(estimate_paper(&photo, &cd, &bases, init, &p).expect("runs"), r);
+        assert_eq!(estimate_paper(&photo, &cd, &bases, &[], init, &p).expect("runs"), r);
     }
 
     /// A hand-made analysis sphere: the normals of a `diameter`-pixel disc, diffuse from a
@@ -1324,7 +1437,7 @@ mod tests {
         let photo = subset_photo(&cd, &bases[1], 12345);
         for d in [0.0f32, 0.002, 0.005, 0.01, 0.02, 0.05] {
             let init = [TRUE_RHO_D[0] - d, TRUE_RHO_D[1] + d, TRUE_RHO_D[2] + d];
-            let r = estimate_paper(&photo, &cd, &bases, init, &PaperParams::default()).expect("runs");
+            let r = estimate_paper(&photo, &cd, &bases, &[], init, &PaperParams::default()).expect("runs");
             let f = r.best_fit();
             let losses: Vec<f32> = r.per_roughness.iter().map(|f| f.profile_loss).collect();
             eprintln!(
@@ -1351,7 +1464,7 @@ mod tests {
                 let photo = subset_photo(&cd, &bases[1], seed);
                 for dir in [[-1.0f32, 1.0, 1.0], [1.0, 1.0, 1.0], [-1.0, -1.0, -1.0], [1.0, -1.0, 1.0]] {
                     let init: [f32; 3] = std::array::from_fn(|k| rho_d[k] + off * dir[k]);
-                    let r = estimate_paper(&photo, &cd, &bases, init, &PaperParams::default()).expect("runs");
+                    let r = estimate_paper(&photo, &cd, &bases, &[], init, &PaperParams::default()).expect("runs");
                     let f = r.best_fit();
                     let ed = (0..3).map(|k| (f.diffuse_albedo[k] - rho_d[k]).abs()).fold(0.0f32, f32::max);
                     let es = (f.specular_albedo - rho_s).abs();
@@ -1389,7 +1502,7 @@ mod tests {
             })
             .collect();
         let t0 = std::time::Instant::now();
-        let r = estimate_paper(&photo, &cd, &bases, [0.4, 0.3, 0.15], &PaperParams::default()).expect("runs");
+        let r = estimate_paper(&photo, &cd, &bases, &[], [0.4, 0.3, 0.15], &PaperParams::default()).expect("runs");
         let dt = t0.elapsed();
         let evals: usize = r.per_roughness.iter().map(|f| f.evaluations).sum();
         eprintln!(

@@ -61,6 +61,18 @@ pub struct SpecularBasis {
     pub bright: Vec<[f32; 2]>,
 }
 
+/// A `k x k` grid of unit normals (camera frame) centred on unit `centre`, spanning
+/// `+-half_angle` radians along two axes perpendicular to it (gnomonic: equal steps in
+/// tan), row-major; just `centre` when `k < 2`.
+pub fn patch_normals(centre: Vec3, half_angle: f32, k: usize) -> Vec<Vec3> {
+    if k < 2 {
+        return vec![centre];
+    }
+    let q = glam::Quat::from_rotation_arc(Vec3::Z, centre);
+    let step = |i: usize| (i as f32 / (k - 1) as f32 * 2.0 - 1.0) * half_angle;
+    (0..k * k).map(|i| q * Vec3::new(step(i % k).tan(), step(i / k).tan(), 1.0).normalize()).collect()
+}
+
 /// Diffuse convolution `Cd` of every normal, in parallel.
 pub fn diffuse_basis(integrator: &Integrator, normals: &[Vec3]) -> Vec<[f32; 3]> {
     normals.par_iter().map(|&n| integrator.diffuse(n)).collect()
