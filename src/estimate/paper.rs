@@ -53,8 +53,9 @@
 //!   fminsearch's TolFun/TolX), or with fminsearch's budget, MaxIter = MaxFunEvals = 200 per
 //!   unknown (`nm_max_iter_per_variable`, `nm_max_evals_per_variable`: 600 for `rho_d`).
 //!   From (-1.2, 1) on Rosenbrock it takes 85 iterations and 159 evaluations to
-//!   f = 8.1777e-10, as MATLAB's documentation of fminsearch prints. `rho_d` is clamped to `[0, 1]` inside
-//!   the objective (the optimiser itself is unconstrained) and the result is clamped likewise.
+//!   f = 8.1777e-10, as MATLAB's documentation of fminsearch prints. `rho_d` is clamped to
+//!   `[0, 1]` inside the objective (the optimiser itself is unconstrained) and the result is
+//!   clamped likewise.
 //!   Hand-written (a hundred lines, tested on a quadratic and Rosenbrock) rather than `argmin`
 //!   0.11: argmin's Nelder-Mead stops on the standard deviation of the vertex values alone,
 //!   which on this piecewise-constant loss ends the search at the first flat simplex, whereas
@@ -136,8 +137,8 @@ pub struct PaperParams {
     /// Sphere statistic matched to the photo statistic (Eq. 2).
     pub sphere_statistic: SphereStat,
     /// Highlight patches for the sphere's maximum (Eq. 2's `max(r)`, [`SphereStat::Max`]
-    /// only): of the bright probe texels' half vectors (view +z), the this many where the
-    /// specular radiance is highest get a dense patch of normals ([`peak_samples`]).
+    /// only): this many of the bright probe texels' half vectors (view +z), those where the
+    /// specular radiance is highest, each get a dense patch of normals ([`peak_samples`]).
     pub peak_lights: usize,
     /// Half-width of each highlight patch, in units of the roughness m (radians of normal).
     pub peak_half_width: f32,
