@@ -7,6 +7,8 @@ mod cv;
 mod estimate;
 mod hdr;
 mod io;
+mod lobe;
+mod paper;
 mod probe;
 mod process;
 mod render;

@@ -1,22 +1,32 @@
 //! The literal recipe of Lin, Peers and Ghosh (EGSR 2019), section 3.3 (`--method paper`):
 //! for every candidate roughness, alternate maximum-intensity matching (Eq. 2) for the specular
 //! albedo with colour-profile matching (Eq. 3-7) for the diffuse albedo, then pick the roughness
-//! whose profile matches best (Eq. 8). A pure function over prepared data: the prefiltered
-//! in-mask photo pixels, the diffuse convolution `cd` of the analysis sphere and its specular
-//! bases. No I/O, no OpenCV, no randomness; the per-roughness loop runs in parallel (rayon) and
-//! gives the same result whatever the thread count.
+//! whose profile matches best (Eq. 8). [`estimate_paper`] is a pure function over prepared
+//! data: the prefiltered in-mask photo pixels, the diffuse convolution `cd` of the analysis
+//! sphere, its specular bases and the highlight patches of [`peak_samples`] (the one part that
+//! renders, with the integrator). No I/O, no OpenCV, no randomness; the per-roughness loop runs
+//! in parallel (rayon) and gives the same result whatever the thread count.
 //!
 //! It is kept for comparison with swatch's default estimator; `shared/notes/estimator-findings.md`
 //! measures why this recipe is fragile (density-dependent maximum statistic, `e_volume`
 //! dominating, Nelder-Mead stalling on a piecewise-constant loss). Nothing here corrects that.
 //!
 //! Every point the paper leaves open is a named field of [`PaperParams`] (recorded in
-//! material.json); the literal readings taken by default are:
+//! material.json), and the method reads nothing else: `--speed` does not apply to it. The
+//! literal readings taken by default are:
+//! - **Analysis sphere and roughness grid** (section 3.3 names neither a size nor a count):
+//!   the pixel centres of a `sphere_diameter = 44` px disc; `roughness_values = 9` log-spaced
+//!   over the paper's [0.005, 0.3].
 //! - **Intensity** (Eq. 2): `(R + G + B) / 3` ([`Intensity::MeanRgb`]); Rec. 709 luminance on request.
 //! - **Photo statistic** (Eq. 2, "we average out several (10-20) highest intensity pixels"):
 //!   mean intensity of the `top_k = 15` brightest photo pixels. **Sphere statistic**: the
-//!   maximum intensity over the sphere samples, as `max(r)` reads ([`SphereStat::Max`]); the
-//!   same top-k mean on request. Both are convex, piecewise-linear functions of `rho_s`
+//!   maximum intensity over the sphere, as `max(r)` reads ([`SphereStat::Max`]), on samples
+//!   that resolve the lobe: the disc plus, for this maximum only, dense patches of normals
+//!   (m / 8 apart over +-m, `peak_half_width`, `peak_points`) around the `peak_lights = 4`
+//!   bright-texel half vectors where the specular radiance is highest. The disc's pixel centres
+//!   alone are 0.05 rad apart and miss a sharp highlight's peak (62-99.8 % low for m <= 0.03
+//!   under a small sun, `tests/paper.rs`); the histograms stay on the disc. The same top-k mean
+//!   (on the disc) on request. Both are convex, piecewise-linear functions of `rho_s`
 //!   (intensity is linear; non-decreasing when `cs_a >= 0`), so `stat(rho_s) = P` is solved by bisection on `[0, 1]` to
 //!   1e-9 and then exactly on the active linear piece; `rho_s` is clamped to 0 (sphere already
 //!   too bright at `rho_s = 0`) or 1 (too dim at `rho_s = 1`) when there is no solution.
@@ -38,10 +48,14 @@
 //! - **Optimiser** for `rho_d`: Nelder-Mead as MATLAB's `fminsearch` runs it (the paper's
 //!   authors' likely tool): coefficients reflection 1, expansion 2, contraction 0.5, shrink 0.5;
 //!   initial simplex = `rho_d` with each coordinate in turn scaled by `1 + simplex_rel` (5%;
-//!   zero coordinates set to 0.00025); stable vertex sort; stop when both the simplex's spread
-//!   of values `<= nm_tol_f` and its extent `<= nm_tol_x` (1e-4 each, fminsearch's TolFun/TolX),
-//!   or after `nm_max_evals` evaluations / iterations. `rho_d` is clamped to `[0, 1]` inside
-//!   the objective (the optimiser itself is unconstrained) and the result is clamped likewise.
+//!   zero coordinates set to `simplex_zero = 0.00025`); stable vertex sort; stop when both the
+//!   simplex's spread of values `<= nm_tol_f` and its extent `<= nm_tol_x` (1e-4 each,
+//!   fminsearch's TolFun/TolX), or with fminsearch's budget, MaxIter = MaxFunEvals = 200 per
+//!   unknown (`nm_max_iter_per_variable`, `nm_max_evals_per_variable`: 600 for `rho_d`).
+//!   From (-1.2, 1) on Rosenbrock it takes 85 iterations and 159 evaluations to
+//!   f = 8.1777e-10, as MATLAB's documentation of fminsearch prints. `rho_d` is clamped to
+//!   `[0, 1]` inside the objective (the optimiser itself is unconstrained) and the result is
+//!   clamped likewise.
 //!   Hand-written (a hundred lines, tested on a quadratic and Rosenbrock) rather than `argmin`
 //!   0.11: argmin's Nelder-Mead stops on the standard deviation of the vertex values alone,
 //!   which on this piecewise-constant loss ends the search at the first flat simplex, whereas
@@ -59,7 +73,10 @@
 //! Errors instead of panics: an empty photo, an empty sphere, no roughness values, mismatched
 //! basis lengths, non-finite inputs or out-of-range parameters give a [`PaperError`].
 
-use crate::render::sphere::SpecularBasis;
+use crate::render::envmap::BrightTexel;
+use crate::render::sphere::{patch_normals, SpecularBasis};
+use crate::render::{diffuse_basis, specular_basis, Integrator};
+use glam::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -102,16 +119,32 @@ pub enum SphereStat {
     TopKMean,
 }
 
-/// Every choice section 3.3 leaves open, named so it can be recorded in material.json.
+/// Every choice section 3.3 leaves open, named so it can be recorded in material.json. The
+/// paper method reads its sphere and roughness grid from here alone: `--speed` does not apply.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 #[serde(default)]
 pub struct PaperParams {
+    /// Analysis-sphere (disc) diameter in pixels: its pixel-centre normals make the rendered
+    /// histograms of Eq. 3-4 and the automatic diffuse initialisation (the paper gives no size).
+    pub sphere_diameter: usize,
+    /// Number of candidate roughness values, log-spaced over the paper's [0.005, 0.3]
+    /// (section 3.3 names the range, not the count or the spacing).
+    pub roughness_values: usize,
     /// Intensity used by maximum-intensity matching (Eq. 2).
     pub intensity: Intensity,
     /// Photo statistic = mean intensity of the `top_k` brightest photo pixels (Eq. 2, "10-20").
     pub top_k: usize,
     /// Sphere statistic matched to the photo statistic (Eq. 2).
     pub sphere_statistic: SphereStat,
+    /// Highlight patches for the sphere's maximum (Eq. 2's `max(r)`, [`SphereStat::Max`]
+    /// only): this many of the bright probe texels' half vectors (view +z), those where the
+    /// specular radiance is highest, each get a dense patch of normals ([`peak_samples`]).
+    pub peak_lights: usize,
+    /// Half-width of each highlight patch, in units of the roughness m (radians of normal).
+    pub peak_half_width: f32,
+    /// Normals per side of each highlight patch: spacing `2 peak_half_width m / (peak_points - 1)`
+    /// (m / 8 by default), far below the lobe's width; 1 = the half vector alone.
+    pub peak_points: usize,
     /// Number of occupied photo bins the bin size is bisected for (section 3.3, "500").
     pub target_bins: usize,
     /// Sigmoid offset `a_I` for photo-only bins (Eq. 5-6, "c = 6").
@@ -121,14 +154,19 @@ pub struct PaperParams {
     /// Weight of `e_volume` in `e_profile` (Eq. 7, "0.3").
     pub lambda: f32,
     /// Relative size of the initial Nelder-Mead simplex (fminsearch: 0.05).
-    pub simplex_rel: f32,
-    /// Most objective evaluations (and iterations) of one Nelder-Mead solve.
-    pub nm_max_evals: usize,
+    pub simplex_rel: f64,
+    /// Initial simplex step of a zero coordinate (fminsearch: 0.00025).
+    pub simplex_zero: f64,
+    /// Nelder-Mead MaxIter per unknown (fminsearch: 200 x number of variables).
+    pub nm_max_iter_per_variable: usize,
+    /// Nelder-Mead MaxFunEvals per unknown (fminsearch: 200 x number of variables).
+    pub nm_max_evals_per_variable: usize,
     /// Nelder-Mead TolX: largest vertex distance (max norm) to stop at (fminsearch: 1e-4).
-    pub nm_tol_x: f32,
+    pub nm_tol_x: f64,
     /// Nelder-Mead TolFun: largest spread of vertex values to stop at (fminsearch: 1e-4).
-    pub nm_tol_f: f32,
-    /// Alternation stops when `rho_d` moves less than this (max abs over channels).
+    pub nm_tol_f: f64,
+    /// Alternation stop rule (section 3.3, "iterating between"): stop when `rho_d` moves less
+    /// than this (max abs over channels) in one round.
     pub alternation_tol: f32,
     /// Most alternation rounds (Eq. 2 solve + Eq. 7 minimisation) per roughness.
     pub max_alternations: usize,
@@ -137,19 +175,45 @@ pub struct PaperParams {
 impl Default for PaperParams {
     fn default() -> Self {
         Self {
+            sphere_diameter: 44,
+            roughness_values: 9,
             intensity: Intensity::MeanRgb,
             top_k: 15,
             sphere_statistic: SphereStat::Max,
+            peak_lights: 4,
+            peak_half_width: 1.0,
+            peak_points: 17,
             target_bins: 500,
             a_photo: 6.0,
             a_sphere: 3.0,
             lambda: 0.3,
             simplex_rel: 0.05,
-            nm_max_evals: 200,
+            simplex_zero: 0.00025,
+            nm_max_iter_per_variable: 200,
+            nm_max_evals_per_variable: 200,
             nm_tol_x: 1e-4,
             nm_tol_f: 1e-4,
             alternation_tol: 1e-4,
             max_alternations: 10,
+        }
+    }
+}
+
+impl PaperParams {
+    /// The candidate roughness values (`roughness_values` log-spaced over [0.005, 0.3]).
+    pub fn roughness_grid(&self) -> Vec<f32> {
+        super::roughness_grid(self.roughness_values)
+    }
+
+    /// Nelder-Mead settings for `n` unknowns: fminsearch's, from these fields.
+    pub fn nelder_mead_options(&self, n: usize) -> NelderMeadOptions {
+        NelderMeadOptions {
+            initial_rel: self.simplex_rel,
+            zero_delta: self.simplex_zero,
+            tol_x: self.nm_tol_x,
+            tol_f: self.nm_tol_f,
+            max_evals: self.nm_max_evals_per_variable * n,
+            max_iters: self.nm_max_iter_per_variable * n,
         }
     }
 }
@@ -220,6 +284,14 @@ pub enum PaperError {
         cs_a: usize,
         /// Length of its `cs_b`.
         cs_b: usize,
+    },
+    /// Highlight patches that are neither absent nor one per basis, or of unequal lengths.
+    #[error("{peaks} highlight patches for {bases} specular bases (want none or one per basis, each of equal lengths)")]
+    PeakMismatch {
+        /// Number of bases.
+        bases: usize,
+        /// Number of highlight patches.
+        peaks: usize,
     },
     /// A NaN or infinite input value.
     #[error("non-finite value in {0}")]
@@ -506,22 +578,76 @@ pub fn photo_statistic(photo: &[[f32; 3]], intensity: Intensity, top_k: usize) -
     top_k_mean(&mut v, top_k)
 }
 
+/// Extra normals of the analysis sphere that enter its maximum only (Eq. 2's `max(r)` with
+/// [`SphereStat::Max`]), never the histograms: dense patches around the bright texels' half
+/// vectors, where the disc's pixel centres would miss the peak of a sharp lobe. Radiance of
+/// sample i is `rho_d * cd[i] + rho_s * cs_a[i] + cs_b[i]`, as on the disc.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PeakSamples {
+    /// Diffuse convolution per sample.
+    pub cd: Vec<[f32; 3]>,
+    /// Specular part proportional to rho_s per sample.
+    pub cs_a: Vec<[f32; 3]>,
+    /// Specular part independent of rho_s per sample.
+    pub cs_b: Vec<[f32; 3]>,
+}
+
+/// Candidate centres of the highlight patches for roughness `m`: the half vectors (view +z) of
+/// the texels of `bright` (brightest first) that face the camera, one skipped when it lies
+/// within half a patch (`peak_half_width * m / 2`) of a kept one.
+pub fn peak_candidates(bright: &[BrightTexel], m: f32, p: &PaperParams) -> Vec<Vec3> {
+    let min_gap = 0.5 * p.peak_half_width * m.max(crate::brdf::MIN_ROUGHNESS);
+    let mut centres: Vec<Vec3> = Vec::new();
+    for b in bright {
+        let h = (b.dir + Vec3::Z).normalize_or_zero();
+        if h.z > 0.0 && centres.iter().all(|c| c.dot(h).clamp(-1.0, 1.0).acos() > min_gap) {
+            centres.push(h);
+        }
+    }
+    centres
+}
+
+/// The highlight patches for roughness `m`, shaded under `integrator`: of the
+/// [`peak_candidates`], the `peak_lights` whose specular radiance (`intensity` of
+/// `cs_a + cs_b`) is highest each get a `peak_points x peak_points` grid of normals spanning
+/// `+-peak_half_width * m` around them (normals facing away dropped).
+pub fn peak_samples(integrator: &Integrator, m: f32, p: &PaperParams) -> PeakSamples {
+    let candidates = peak_candidates(&integrator.environment().bright, m, p);
+    let at = specular_basis(integrator, &candidates, m);
+    let mut order: Vec<usize> = (0..candidates.len()).collect();
+    let score = |i: usize| p.intensity.of(std::array::from_fn(|k| at.cs_a[i][k] + at.cs_b[i][k]));
+    order.sort_by(|&i, &j| score(j).total_cmp(&score(i)));
+    let half = p.peak_half_width * m.max(crate::brdf::MIN_ROUGHNESS);
+    let normals: Vec<Vec3> = order
+        .iter()
+        .take(p.peak_lights)
+        .flat_map(|&i| patch_normals(candidates[i], half, p.peak_points))
+        .filter(|n| n.z > 0.0)
+        .collect();
+    let basis = specular_basis(integrator, &normals, m);
+    PeakSamples { cd: diffuse_basis(integrator, &normals), cs_a: basis.cs_a, cs_b: basis.cs_b }
+}
+
 /// Solves Eq. 2 for `rho_s` in `[0, 1]` given `rho_d`: the sphere statistic of
 /// `rho_d * cd + rho_s * cs_a + cs_b` equals `target` (the photo statistic); clamped to 0 or 1
-/// when no `rho_s` in `[0, 1]` reaches it.
+/// when no `rho_s` in `[0, 1]` reaches it. `peak`'s samples join the disc's for
+/// [`SphereStat::Max`]; [`SphereStat::TopKMean`] stays on the disc, whose sampling density is
+/// the statistic's. Intensity, statistic and `top_k` come from `p`.
 pub fn match_specular(
     target: f64,
     cd: &[[f32; 3]],
     basis: &SpecularBasis,
+    peak: Option<&PeakSamples>,
     rho_d: [f32; 3],
-    intensity: Intensity,
-    stat: SphereStat,
-    top_k: usize,
+    p: &PaperParams,
 ) -> f32 {
+    let (intensity, stat, top_k) = (p.intensity, p.sphere_statistic, p.top_k);
     // Intensity is linear: the intensity of sample i is alpha_i + beta_i * rho_s.
+    let peak = peak.filter(|_| stat == SphereStat::Max);
     let (alpha, beta): (Vec<f64>, Vec<f64>) = cd
         .iter()
         .zip(basis.cs_a.iter().zip(&basis.cs_b))
+        .chain(peak.into_iter().flat_map(|p| p.cd.iter().zip(p.cs_a.iter().zip(&p.cs_b))))
         .map(|(d, (a, b))| {
             let fixed: [f32; 3] = std::array::from_fn(|k| rho_d[k] * d[k] + b[k]);
             (intensity.of(fixed), intensity.of(*a))
@@ -587,7 +713,7 @@ pub fn match_specular(
 // ---------------------------------------------------------------------------------------------
 // Nelder-Mead (MATLAB fminsearch)
 
-/// Settings of [`nelder_mead`]; `Default` is MATLAB fminsearch's for three unknowns.
+/// Settings of [`nelder_mead`]; [`NelderMeadOptions::fminsearch`] gives MATLAB's defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NelderMeadOptions {
     /// Initial simplex: each coordinate in turn scaled by `1 + initial_rel`.
@@ -598,21 +724,24 @@ pub struct NelderMeadOptions {
     pub tol_x: f64,
     /// ...and every vertex value within this of the best value.
     pub tol_f: f64,
-    /// Most objective evaluations (a shrink may overshoot by n - 1).
+    /// No new iteration starts once this many objective evaluations are spent (MaxFunEvals;
+    /// the last iteration may overshoot it by up to n + 1, as fminsearch's does).
     pub max_evals: usize,
-    /// Most iterations.
+    /// Most iterations (MaxIter; the initial simplex counts as the first, as in fminsearch).
     pub max_iters: usize,
 }
 
-impl Default for NelderMeadOptions {
-    fn default() -> Self {
+impl NelderMeadOptions {
+    /// MATLAB fminsearch's defaults for `n` unknowns: a 5 % initial simplex (0.00025 for zero
+    /// coordinates), TolX = TolFun = 1e-4, MaxIter = MaxFunEvals = 200 n.
+    pub fn fminsearch(n: usize) -> Self {
         Self {
             initial_rel: 0.05,
             zero_delta: 0.00025,
             tol_x: 1e-4,
             tol_f: 1e-4,
-            max_evals: 600,
-            max_iters: 600,
+            max_evals: 200 * n,
+            max_iters: 200 * n,
         }
     }
 }
@@ -765,28 +894,20 @@ impl Shared<'_> {
         profile_from_sorted(&self.photo_hist, keys, &self.weights, self.params.lambda as f64)
     }
 
-    fn rho_s(&self, basis: &SpecularBasis, rho_d: [f32; 3]) -> f32 {
-        let p = self.params;
-        match_specular(self.target, self.cd, basis, rho_d, p.intensity, p.sphere_statistic, p.top_k)
+    fn rho_s(&self, basis: &SpecularBasis, peak: Option<&PeakSamples>, rho_d: [f32; 3]) -> f32 {
+        match_specular(self.target, self.cd, basis, peak, rho_d, self.params)
     }
 
-    /// Alternation of Eq. 2 and Eq. 7 for one roughness.
-    fn fit(&self, basis: &SpecularBasis, rho_d_init: [f32; 3]) -> PaperFit {
+    /// Alternation of Eq. 2 and Eq. 7 for one roughness (`peak`: its highlight patches).
+    fn fit(&self, basis: &SpecularBasis, peak: Option<&PeakSamples>, rho_d_init: [f32; 3]) -> PaperFit {
         let p = self.params;
-        let opts = NelderMeadOptions {
-            initial_rel: p.simplex_rel as f64,
-            zero_delta: 0.00025,
-            tol_x: p.nm_tol_x as f64,
-            tol_f: p.nm_tol_f as f64,
-            max_evals: p.nm_max_evals,
-            max_iters: p.nm_max_evals,
-        };
+        let opts = p.nelder_mead_options(3);
         let mut keys = Vec::with_capacity(self.cd.len());
         let mut rs_a = vec![[0.0f32; 3]; self.cd.len()];
         let mut rho_d = clamp01(rho_d_init);
         let (mut alternations, mut evaluations) = (0, 0);
         while alternations < p.max_alternations {
-            let rho_s = self.rho_s(basis, rho_d);
+            let rho_s = self.rho_s(basis, peak, rho_d);
             for (o, a) in rs_a.iter_mut().zip(&basis.cs_a) {
                 *o = a.map(|v| rho_s * v);
             }
@@ -808,7 +929,7 @@ impl Shared<'_> {
                 break;
             }
         }
-        let rho_s = self.rho_s(basis, rho_d);
+        let rho_s = self.rho_s(basis, peak, rho_d);
         for (o, a) in rs_a.iter_mut().zip(&basis.cs_a) {
             *o = a.map(|v| rho_s * v);
         }
@@ -831,6 +952,7 @@ fn validate(
     photo: &[[f32; 3]],
     cd: &[[f32; 3]],
     bases: &[SpecularBasis],
+    peaks: &[PeakSamples],
     rho_d_init: [f32; 3],
     p: &PaperParams,
 ) -> Result<(), PaperError> {
@@ -853,7 +975,14 @@ fn validate(
             });
         }
     }
+    let peaks_consistent = peaks.iter().all(|k| k.cs_a.len() == k.cd.len() && k.cs_b.len() == k.cd.len());
+    if !(peaks.is_empty() || peaks.len() == bases.len()) || !peaks_consistent {
+        return Err(PaperError::PeakMismatch { bases: bases.len(), peaks: peaks.len() });
+    }
     let finite = |s: &[[f32; 3]]| s.iter().all(|c| c.iter().all(|v| v.is_finite()));
+    if !peaks.iter().all(|k| finite(&k.cd) && finite(&k.cs_a) && finite(&k.cs_b)) {
+        return Err(PaperError::NonFinite("a highlight patch"));
+    }
     if !finite(photo) {
         return Err(PaperError::NonFinite("the photo"));
     }
@@ -872,9 +1001,9 @@ fn validate(
     if p.target_bins == 0 {
         return Err(PaperError::InvalidParams("target_bins must be at least 1"));
     }
-    let all_finite =
-        [p.a_photo, p.a_sphere, p.lambda, p.simplex_rel, p.nm_tol_x, p.nm_tol_f, p.alternation_tol];
-    if !all_finite.iter().all(|v| v.is_finite()) {
+    let all_finite = [p.a_photo, p.a_sphere, p.lambda, p.alternation_tol, p.peak_half_width];
+    let nm_finite = [p.simplex_rel, p.simplex_zero, p.nm_tol_x, p.nm_tol_f];
+    if !all_finite.iter().all(|v| v.is_finite()) || !nm_finite.iter().all(|v| v.is_finite()) {
         return Err(PaperError::InvalidParams("non-finite parameter"));
     }
     if p.lambda < 0.0 || p.nm_tol_x < 0.0 || p.nm_tol_f < 0.0 || p.alternation_tol < 0.0 {
@@ -886,15 +1015,17 @@ fn validate(
 /// The paper's estimator (section 3.3): per roughness basis, Eq. 2 / Eq. 7 alternation from
 /// `rho_d_init`; then Eq. 8, the lowest `e_profile`. `photo` holds the prefiltered in-mask photo
 /// pixels (linear radiance); sphere sample `i` of basis `s` has radiance
-/// `rho_d * cd[i] + rho_s * s.cs_a[i] + s.cs_b[i]`.
+/// `rho_d * cd[i] + rho_s * s.cs_a[i] + s.cs_b[i]`. `peaks` holds each basis's highlight patches
+/// ([`peak_samples`], same order), which join the disc for Eq. 2's maximum only; empty for none.
 pub fn estimate_paper(
     photo: &[[f32; 3]],
     cd: &[[f32; 3]],
     bases: &[SpecularBasis],
+    peaks: &[PeakSamples],
     rho_d_init: [f32; 3],
     params: &PaperParams,
 ) -> Result<PaperResult, PaperError> {
-    validate(photo, cd, bases, rho_d_init, params)?;
+    validate(photo, cd, bases, peaks, rho_d_init, params)?;
     let (bin_size, photo_bins) = choose_bin_size(photo, params.target_bins);
     let shared = Shared {
         photo_hist: Histogram::new(photo, bin_size),
@@ -903,7 +1034,8 @@ pub fn estimate_paper(
         cd,
         params,
     };
-    let per_roughness: Vec<PaperFit> = bases.par_iter().map(|b| shared.fit(b, rho_d_init)).collect();
+    let per_roughness: Vec<PaperFit> =
+        bases.par_iter().enumerate().map(|(i, b)| shared.fit(b, peaks.get(i), rho_d_init)).collect();
     let best = per_roughness
         .iter()
         .enumerate()
@@ -1065,6 +1197,7 @@ mod tests {
         let rho_d = [0.3, 0.2, 0.1];
         for &intensity in &[Intensity::MeanRgb, Intensity::Luminance] {
             for &stat in &[SphereStat::Max, SphereStat::TopKMean] {
+                let p = PaperParams { intensity, sphere_statistic: stat, top_k: 15, ..PaperParams::default() };
                 let stat_of = |rho_s: f32| {
                     let mut v: Vec<f64> =
                         basis.radiance(&cd, rho_d, rho_s).iter().map(|&c| intensity.of(c)).collect();
@@ -1075,16 +1208,35 @@ mod tests {
                 };
                 for &truth in &[0.0371f32, 0.2, 0.77] {
                     let target = stat_of(truth);
-                    let got = match_specular(target, &cd, basis, rho_d, intensity, stat, 15);
+                    let got = match_specular(target, &cd, basis, None, rho_d, &p);
                     assert!((got - truth).abs() < 2e-6, "{intensity:?} {stat:?}: {got} vs {truth}");
                     let back = stat_of(got);
                     assert!((back - target).abs() < 1e-5 * target, "{back} vs {target}");
                 }
                 // Too dim even at rho_s = 0: clamp to 0. Too bright even at 1: clamp to 1.
-                assert_eq!(match_specular(stat_of(0.0) * 0.5, &cd, basis, rho_d, intensity, stat, 15), 0.0);
-                assert_eq!(match_specular(stat_of(1.0) * 2.0, &cd, basis, rho_d, intensity, stat, 15), 1.0);
+                assert_eq!(match_specular(stat_of(0.0) * 0.5, &cd, basis, None, rho_d, &p), 0.0);
+                assert_eq!(match_specular(stat_of(1.0) * 2.0, &cd, basis, None, rho_d, &p), 1.0);
             }
         }
+        // A highlight patch brighter than the disc's peak raises the maximum (a lower rho_s
+        // reaches the same target) and leaves the top-k mean alone.
+        let target = 5.0;
+        let peak = PeakSamples {
+            cd: vec![cd[0]],
+            cs_a: vec![basis.cs_a.iter().copied().fold([0.0; 3], |m, c| std::array::from_fn(|k| m[k].max(2.0 * c[k])))],
+            cs_b: vec![[0.0; 3]],
+        };
+        let max = PaperParams::default();
+        let (disc, patched) = (
+            match_specular(target, &cd, basis, None, rho_d, &max),
+            match_specular(target, &cd, basis, Some(&peak), rho_d, &max),
+        );
+        assert!(patched < disc, "with the patch {patched}, without {disc}");
+        let top = PaperParams { sphere_statistic: SphereStat::TopKMean, ..max };
+        assert_eq!(
+            match_specular(target, &cd, basis, Some(&peak), rho_d, &top),
+            match_specular(target, &cd, basis, None, rho_d, &top)
+        );
     }
 
     #[test]
@@ -1094,7 +1246,7 @@ mod tests {
             tol_f: 1e-14,
             max_evals: 5000,
             max_iters: 5000,
-            ..Default::default()
+            ..NelderMeadOptions::fminsearch(3)
         };
         let c = [0.3, -1.2, 2.5];
         let quad = |x: &[f64]| {
@@ -1104,20 +1256,10 @@ mod tests {
                 + 0.2 * (x[0] - c[0]) * (x[2] - c[2])
         };
         let r = nelder_mead(quad, &[1.0, 1.0, 1.0], &tight);
-        for k in 0..3 {
-            assert!((r.x[k] - c[k]).abs() < 1e-4, "{:?}", r.x);
-        }
+        assert!(r.x.iter().zip(&c).all(|(x, c)| (x - c).abs() < 1e-4), "{:?}", r.x);
         let rosen = |x: &[f64]| 100.0 * (x[1] - x[0] * x[0]).powi(2) + (1.0 - x[0]).powi(2);
         let r = nelder_mead(rosen, &[-1.2, 1.0], &tight);
         assert!((r.x[0] - 1.0).abs() < 1e-4 && (r.x[1] - 1.0).abs() < 1e-4, "{:?}", r);
-        // fminsearch's defaults (TolX = TolFun = 1e-4, 200 n evaluations) also get there, as MATLAB's example shows.
-        let r = nelder_mead(
-            rosen,
-            &[-1.2, 1.0],
-            &NelderMeadOptions { max_evals: 400, max_iters: 400, ..Default::default() },
-        );
-        assert!((r.x[0] - 1.0).abs() < 1e-3 && (r.x[1] - 1.0).abs() < 1e-3, "{:?}", r);
-        assert!(r.evaluations <= 400 + 2);
         // 3-D Rosenbrock.
         let rosen3 = |x: &[f64]| {
             (0..2).map(|i| 100.0 * (x[i + 1] - x[i] * x[i]).powi(2) + (1.0 - x[i]).powi(2)).sum::<f64>()
@@ -1132,11 +1274,56 @@ mod tests {
                 1.0
             },
             &[0.0, 2.0],
-            &NelderMeadOptions::default(),
+            &NelderMeadOptions::fminsearch(2),
         );
         assert_eq!(calls[1], vec![0.00025, 2.0]);
         assert_eq!(calls[2], vec![0.0, 2.1]);
         assert!(r.evaluations < 100);
+    }
+
+    /// fminsearch's defaults for two unknowns (MaxIter = MaxFunEvals = 400, TolX = TolFun =
+    /// 1e-4) take Rosenbrock's banana from (-1.2, 1) to (1, 1); every evaluation is counted.
+    #[test]
+    fn nelder_mead_with_fminsearch_defaults_solves_rosenbrock_within_its_budget() {
+        let opts = NelderMeadOptions::fminsearch(2);
+        assert_eq!((opts.max_evals, opts.max_iters, opts.tol_x, opts.tol_f), (400, 400, 1e-4, 1e-4));
+        assert_eq!((opts.initial_rel, opts.zero_delta), (0.05, 0.00025));
+        let mut calls = 0usize;
+        let r = nelder_mead(
+            |x| {
+                calls += 1;
+                100.0 * (x[1] - x[0] * x[0]).powi(2) + (1.0 - x[0]).powi(2)
+            },
+            &[-1.2, 1.0],
+            &opts,
+        );
+        eprintln!("fminsearch defaults on Rosenbrock: {:?} f {:.4e} in {} iterations, {} evaluations", r.x, r.f, r.iterations, r.evaluations);
+        // Step for step MATLAB's: its documentation prints x = [1.0000 1.0000], fval =
+        // 8.1777e-10, 85 iterations and 159 function evaluations for this example.
+        assert_eq!((r.iterations, r.evaluations), (85, 159));
+        assert!((r.f - 8.1777e-10).abs() < 1e-14, "{r:?}");
+        assert_eq!(calls, r.evaluations);
+        assert!((r.x[0] - 1.0).abs() < 1e-3 && (r.x[1] - 1.0).abs() < 1e-3, "{r:?}");
+        assert!(r.f < 1e-8, "{r:?}");
+        assert!(r.evaluations <= opts.max_evals && r.iterations <= opts.max_iters, "{r:?}");
+        // A function without a minimum (a plane) runs the budget out: the loop stops once 400
+        // evaluations are spent, overshooting by at most one iteration's n + 1.
+        let mut calls = 0usize;
+        let r = nelder_mead(
+            |x| {
+                calls += 1;
+                -x[0] - 2.0 * x[1]
+            },
+            &[1.0, 1.0],
+            &opts,
+        );
+        assert_eq!(calls, r.evaluations);
+        assert!(r.evaluations >= opts.max_evals || r.iterations >= opts.max_iters, "{r:?}");
+        assert!(r.evaluations <= opts.max_evals + 3 && r.iterations <= opts.max_iters, "{r:?}");
+        // The paper's fit asks for three unknowns: 600 of each.
+        let p = PaperParams::default().nelder_mead_options(3);
+        assert_eq!(p, NelderMeadOptions::fminsearch(3));
+        assert_eq!((p.max_evals, p.max_iters), (600, 600));
     }
 
     #[test]
@@ -1144,24 +1331,24 @@ mod tests {
         let (cd, bases) = synthetic(50, &[0.02]);
         let p = PaperParams::default();
         let photo = vec![[0.1f32; 3]; 10];
-        assert_eq!(estimate_paper(&[], &cd, &bases, [0.5; 3], &p), Err(PaperError::EmptyPhoto));
-        assert_eq!(estimate_paper(&photo, &[], &bases, [0.5; 3], &p), Err(PaperError::EmptySphere));
-        assert_eq!(estimate_paper(&photo, &cd, &[], [0.5; 3], &p), Err(PaperError::NoRoughness));
+        assert_eq!(estimate_paper(&[], &cd, &bases, &[], [0.5; 3], &p), Err(PaperError::EmptyPhoto));
+        assert_eq!(estimate_paper(&photo, &[], &bases, &[], [0.5; 3], &p), Err(PaperError::EmptySphere));
+        assert_eq!(estimate_paper(&photo, &cd, &[], &[], [0.5; 3], &p), Err(PaperError::NoRoughness));
         assert!(matches!(
-            estimate_paper(&photo, &cd[..10], &bases, [0.5; 3], &p),
+            estimate_paper(&photo, &cd[..10], &bases, &[], [0.5; 3], &p),
             Err(PaperError::LengthMismatch { .. })
         ));
         assert!(matches!(
-            estimate_paper(&[[f32::NAN; 3]], &cd, &bases, [0.5; 3], &p),
+            estimate_paper(&[[f32::NAN; 3]], &cd, &bases, &[], [0.5; 3], &p),
             Err(PaperError::NonFinite(_))
         ));
         let bad = PaperParams { top_k: 0, ..PaperParams::default() };
         assert!(matches!(
-            estimate_paper(&photo, &cd, &bases, [0.5; 3], &bad),
+            estimate_paper(&photo, &cd, &bases, &[], [0.5; 3], &bad),
             Err(PaperError::InvalidParams(_))
         ));
         // A constant photo still runs.
-        let r = estimate_paper(&photo, &cd, &bases, [0.5; 3], &p).expect("runs");
+        let r = estimate_paper(&photo, &cd, &bases, &[], [0.5; 3], &p).expect("runs");
         assert_eq!(r.per_roughness.len(), 1);
         // Params round-trip through JSON, and partial JSON fills in defaults.
         let json = serde_json::to_string(&p).expect("serialise");
@@ -1194,18 +1381,17 @@ mod tests {
         let photo = subset_photo(&cd, &bases[1], 12345);
         let init = [TRUE_RHO_D[0] - 0.01, TRUE_RHO_D[1] + 0.01, TRUE_RHO_D[2] + 0.01];
         let p = PaperParams::default();
-        let r = estimate_paper(&photo, &cd, &bases, init, &p).expect("runs");
+        let r = estimate_paper(&photo, &cd, &bases, &[], init, &p).expect("runs");
         let best = r.best_fit();
         let losses: Vec<f32> = r.per_roughness.iter().map(|f| f.profile_loss).collect();
         assert_eq!(r.best, 1, "picked roughness {}, losses {losses:?}", best.roughness);
         assert!(r.photo_bins.abs_diff(p.target_bins) <= 3, "{} photo bins", r.photo_bins);
-        for k in 0..3 {
-            assert!((best.diffuse_albedo[k] - TRUE_RHO_D[k]).abs() < 0.02, "rho_d {:?}", best.diffuse_albedo);
-        }
+        let rho_d_ok = best.diffuse_albedo.iter().zip(&TRUE_RHO_D).all(|(e, t)| (e - t).abs() < 0.02);
+        assert!(rho_d_ok, "rho_d {:?}", best.diffuse_albedo);
         assert!((best.specular_albedo - TRUE_RHO_S).abs() < 0.01, "rho_s {}", best.specular_albedo);
         assert!(r.per_roughness.iter().all(|f| f.alternations >= 1 && f.evaluations > 0));
         // Deterministic, whatever the thread schedule.
-        assert_eq!(estimate_paper(&photo, &cd, &bases, init, &p).expect("runs"), r);
+        assert_eq!(estimate_paper(&photo, &cd, &bases, &[], init, &p).expect("runs"), r);
     }
 
     /// A hand-made analysis sphere: the normals of a `diameter`-pixel disc, diffuse from a
@@ -1252,7 +1438,7 @@ mod tests {
         let photo = subset_photo(&cd, &bases[1], 12345);
         for d in [0.0f32, 0.002, 0.005, 0.01, 0.02, 0.05] {
             let init = [TRUE_RHO_D[0] - d, TRUE_RHO_D[1] + d, TRUE_RHO_D[2] + d];
-            let r = estimate_paper(&photo, &cd, &bases, init, &PaperParams::default()).expect("runs");
+            let r = estimate_paper(&photo, &cd, &bases, &[], init, &PaperParams::default()).expect("runs");
             let f = r.best_fit();
             let losses: Vec<f32> = r.per_roughness.iter().map(|f| f.profile_loss).collect();
             eprintln!(
@@ -1279,7 +1465,7 @@ mod tests {
                 let photo = subset_photo(&cd, &bases[1], seed);
                 for dir in [[-1.0f32, 1.0, 1.0], [1.0, 1.0, 1.0], [-1.0, -1.0, -1.0], [1.0, -1.0, 1.0]] {
                     let init: [f32; 3] = std::array::from_fn(|k| rho_d[k] + off * dir[k]);
-                    let r = estimate_paper(&photo, &cd, &bases, init, &PaperParams::default()).expect("runs");
+                    let r = estimate_paper(&photo, &cd, &bases, &[], init, &PaperParams::default()).expect("runs");
                     let f = r.best_fit();
                     let ed = (0..3).map(|k| (f.diffuse_albedo[k] - rho_d[k]).abs()).fold(0.0f32, f32::max);
                     let es = (f.specular_albedo - rho_s).abs();
@@ -1317,7 +1503,7 @@ mod tests {
             })
             .collect();
         let t0 = std::time::Instant::now();
-        let r = estimate_paper(&photo, &cd, &bases, [0.4, 0.3, 0.15], &PaperParams::default()).expect("runs");
+        let r = estimate_paper(&photo, &cd, &bases, &[], [0.4, 0.3, 0.15], &PaperParams::default()).expect("runs");
         let dt = t0.elapsed();
         let evals: usize = r.per_roughness.iter().map(|f| f.evaluations).sum();
         eprintln!(

@@ -19,6 +19,7 @@
 use super::FitSample;
 use crate::image::luminance;
 use crate::render::{diffuse_basis, specular_basis, AnalysisSphere, Integrator};
+use crate::render::sphere::patch_normals;
 use glam::{Vec3, Vec4};
 use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use kiddo::SquaredEuclidean;
@@ -162,20 +163,6 @@ pub struct SphereSamples {
     reverse: Vec<bool>,
 }
 
-/// Grid of `k x k` normals centred on `centre`, spanning +-`half_angle` radians, with neighbours.
-fn patch_normals(centre: Vec3, half_angle: f32, k: usize) -> Vec<Vec3> {
-    let q = glam::Quat::from_rotation_arc(Vec3::Z, centre);
-    let mut out = Vec::with_capacity(k * k);
-    for j in 0..k {
-        for i in 0..k {
-            let a = (i as f32 / (k - 1) as f32 * 2.0 - 1.0) * half_angle;
-            let b = (j as f32 / (k - 1) as f32 * 2.0 - 1.0) * half_angle;
-            let local = Vec3::new(a.tan(), b.tan(), 1.0).normalize();
-            out.push(q * local);
-        }
-    }
-    out
-}
 
 
 /// The analysis sphere's normals, each with its right and lower grid neighbour (or the
@@ -227,7 +214,7 @@ impl SphereSamples {
                 let h = (sun.dir + Vec3::Z).normalize_or_zero();
                 if h.z > 0.1 {
                     let base = normals.len() as u32;
-                    let patch = patch_normals(h, 3.0 * m, k);
+                    let patch = patch_normals(h, PATCH_CORE_WIDTHS * integrator.lobe().core_slope(m), k);
                     for j in 0..k {
                         for i in 0..k {
                             let me = base + (j * k + i) as u32;
@@ -278,6 +265,9 @@ impl SphereSamples {
         0.5 * (lo + hi)
     }
 }
+
+/// Half-width of the highlight patch, in core widths of the lobe (`Lobe::core_slope`).
+pub const PATCH_CORE_WIDTHS: f32 = 3.0;
 
 /// Temperature of the soft minimum over a photo colour's candidate residuals, noise units.
 pub const SOFT_MIN_NOISE: f32 = 1.0;
