@@ -328,6 +328,8 @@ fn frontal_pixels(p: &PreparedPhoto, f: Frontal) -> Vec<[f32; 3]> {
 pub const HIGHLIGHT_FRACTION: f32 = 0.002;
 /// See [`HIGHLIGHT_FRACTION`].
 pub const HIGHLIGHT_SIGMAS: f32 = 4.0;
+/// Scales of the diffuse-only fit's albedo among which the least unexplained excess counts.
+pub const HIGHLIGHT_SCALES: [f32; 4] = [1.0, 1.04, 1.08, 1.12];
 
 /// Roughness values (nearest grid value) where the search starts from a coarse albedo scan.
 pub const ANCHOR_ROUGHNESS: [f32; 3] = [0.01, 0.04, 0.15];
@@ -388,7 +390,12 @@ fn robust_search(
         .unwrap_or(Vec4::new(diffuse_init[0], diffuse_init[1], diffuse_init[2], 0.0));
     let diffuse_fit = fit_albedos(&cloud, &lambert, scan_start, 0.0, &pattern(COLD_STEP), params);
     let d = [diffuse_fit.theta.x, diffuse_fit.theta.y, diffuse_fit.theta.z];
-    let excess = robust::bright_excess(&cloud, &lambert, Vec4::new(d[0], d[1], d[2], 0.0), HIGHLIGHT_SIGMAS);
+    // A highlight is what no diffuse albedo explains: the least excess over slightly brighter
+    // albedos than the fit (whose overall scale the photo pins only loosely).
+    let excess = HIGHLIGHT_SCALES
+        .iter()
+        .map(|&k| robust::bright_excess(&cloud, &lambert, Vec4::new(d[0] * k, d[1] * k, d[2] * k, 0.0), HIGHLIGHT_SIGMAS))
+        .fold(f32::INFINITY, f32::min);
     timings.insert("highlight_check".into(), ms_since(t));
     if excess < HIGHLIGHT_FRACTION {
         let fit = FitSample { specular_albedo: 0.0, ..sample(ROUGHNESS_RANGE.1, &diffuse_fit) };

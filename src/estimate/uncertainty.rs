@@ -14,11 +14,11 @@ use super::FitSample;
 use serde::{Deserialize, Serialize};
 
 /// Relative rise of the profile loss above its minimum that bounds the 90 % interval of m
-/// (calibrated: the true m lies inside on 86 % of the tuned dev captures).
-pub const PROFILE_TOLERANCE: f32 = 0.13;
+/// (calibrated: the true m lies inside on 89 % of the tuned dev captures).
+pub const PROFILE_TOLERANCE: f32 = 0.2;
 /// Relative half-width added to every albedo interval (the model error the profile does not
 /// see: interreflection and shadowing bias rho_d by up to ~10 % on concave shapes).
-pub const ALBEDO_FLOOR: f32 = 0.12;
+pub const ALBEDO_FLOOR: f32 = 0.15;
 /// Absolute half-width added to the specular albedo's interval.
 pub const SPECULAR_FLOOR: f32 = 0.02;
 /// An m interval wider than this ratio (high / low) is reported as poorly determined.
