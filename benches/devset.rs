@@ -267,6 +267,9 @@ struct PlotPoint {
     summary: ErrorSummary,
 }
 
+/// Reads one error figure out of a summary.
+type Metric = fn(&ErrorSummary) -> f32;
+
 /// DejaVu Sans, the font the plot's text is drawn with (Debian fonts-dejavu-core).
 const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 
@@ -295,7 +298,7 @@ fn plot(points: &[PlotPoint], path: &Path) -> Result<(), Box<dyn std::error::Err
     };
     let colour = |s: &str| Palette99::pick(settings.iter().position(|x| x == s).unwrap_or(0)).to_rgba();
     let (t_lo, t_hi) = points.iter().fold((f64::INFINITY, 0.0f64), |(a, b), p| (a.min(p.ms), b.max(p.ms)));
-    let metrics: [(&str, fn(&ErrorSummary) -> f32); 3] =
+    let metrics: [(&str, Metric); 3] =
         [("RMSE rho_d", |s| s.rmse_diffuse), ("RMSE rho_s", |s| s.rmse_specular), ("RMSE m", |s| s.rmse_roughness)];
     for (panel, (name, get)) in panels.iter().zip(metrics) {
         let y_hi = points.iter().map(|p| get(&p.summary)).fold(0.0f32, f32::max) * 1.15 + 1e-4;

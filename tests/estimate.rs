@@ -159,7 +159,7 @@ fn dev_captures_errors_coverage_and_settings_agree() {
         eprintln!("    accurate m {:.4}; {u}; truth inside: {covered}", a.brdf.roughness);
         rows.push((cap.name, cap.half, d.brdf, a.brdf, t, covered));
     }
-    let summary = |half: Option<Half>, pick: &dyn Fn(&(String, Half, Brdf, Brdf, Brdf, bool)) -> (Brdf, Brdf)| {
+    let summary = |half: Option<Half>, pick: &dyn Fn(&DevRow) -> (Brdf, Brdf)| {
         let pairs: Vec<(Brdf, Brdf)> = rows.iter().filter(|r| half.is_none_or(|h| r.1 == h)).map(pick).collect();
         ErrorSummary::of(&pairs)
     };
@@ -191,6 +191,10 @@ fn dev_captures_errors_coverage_and_settings_agree() {
         assert!(x <= y * ACCURATE_RMSE_RATIO, "accurate RMSE of {what} {x} against the default's {y}");
     }
 }
+
+/// One dev capture's result: name, half, default estimate, accurate estimate, truth, whether
+/// the default's intervals hold the truth.
+type DevRow = (String, swatch::devset::Half, Brdf, Brdf, Brdf, bool);
 
 /// RMSE bounds (rho_d, rho_s, m) over all 46 dev captures, default setting (measured 0.0142,
 /// 0.0255, 0.0394, with about 25 % margin).
