@@ -133,7 +133,7 @@ fn a_matte_exemplar_skips_the_specular_search_and_says_so() {
 /// within 20 % on 39 %; tuned half 0.0172 / 0.0276 / 0.0480, held-out 0.0077 / 0.0219 /
 /// 0.0195; the 90 % intervals hold the truth on 83 % (tuned 86 %, held-out 78 %). The issue's
 /// targets (0.006 / 0.004 / 0.008, 85 % within 20 %) are not met. The accurate setting's RMSE
-/// is 0.0174 / 0.0279 / 0.0450, worse than the default's, and on 17 captures its m is neither
+/// is 0.0174 / 0.0279 / 0.0450, worse than the default's, and on 16 captures its m is neither
 /// within 5 % of the default's nor closer to the truth (the profile has several shallow basins;
 /// the issue asks for none): these are regression guards at the measured level, not the goal.
 #[test]
@@ -201,7 +201,7 @@ type DevRow = (String, swatch::devset::Half, Brdf, Brdf, Brdf, bool);
 const BOUND_ALL: [f32; 3] = [0.018, 0.032, 0.05];
 /// Share of dev captures whose m is within 20 % of the truth, at least (measured 39 %).
 const BOUND_WITHIN_20: f32 = 0.33;
-/// Captures on which the accurate setting's m may disagree with the default's (measured 17).
+/// Captures on which the accurate setting's m may disagree with the default's (measured 16).
 const MAX_SETTING_DISAGREEMENTS: usize = 20;
 /// The accurate setting's RMSE against the default's, at most (measured up to 1.23).
 const ACCURATE_RMSE_RATIO: f32 = 1.35;
