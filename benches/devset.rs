@@ -96,7 +96,8 @@ fn settings_for(method: Method, speed: Speed, overrides: &[(String, serde_json::
 /// Loss of the robust fit at the truth (albedos as true and refitted at the true m) against
 /// the loss at the estimate: a lower loss at the estimate means the loss, not the search, errs.
 fn diagnose(cap: &devset::DevCapture, integ: &Integrator, s: &EstimatorSettings, est: &Brdf) {
-    use swatch::estimate::robust::{fit, loss_at, PhotoCloud, SphereSamples};
+    use swatch::estimate::robust::{loss_at, PhotoCloud, SphereSamples};
+    use swatch::estimate::search::{fit_albedos, PatternSearch};
     let Ok(prepared) = swatch::estimate::prepare::prepare(&cap.photo, &cap.mask, &s.prefilter, &cap.dir) else { return };
     let cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, s.robust.max_photo_points);
     let sphere = swatch::render::AnalysisSphere::new(s.sphere_diameter);
@@ -105,11 +106,13 @@ fn diagnose(cap: &devset::DevCapture, integ: &Integrator, s: &EstimatorSettings,
     let at_truth = SphereSamples::render(integ, &sphere, &cd, cap.truth.roughness, &s.robust);
     let at_est = SphereSamples::render(integ, &sphere, &cd, est.roughness, &s.robust);
     let lt = loss_at(&cloud, &at_truth, theta(&cap.truth), &s.robust);
-    let refit = fit(&cloud, &at_truth, theta(&cap.truth), 1.0, &s.robust);
+    let search = PatternSearch { initial_step: 0.03, final_step: s.robust.final_step, max_evaluations: s.robust.max_evaluations };
+    let refit = fit_albedos(&cloud, &at_truth, theta(&cap.truth), 1.0, &search, &s.robust);
+    let r = refit.theta;
     let le = loss_at(&cloud, &at_est, theta(est), &s.robust);
     println!(
         "    loss at truth {:.4} (fwd {:.4}), truth m refit {:.4} -> rho_d [{:.3} {:.3} {:.3}] rho_s {:.4}; at estimate {:.4} (fwd {:.4}) => {}",
-        lt.0, lt.1, refit.loss, refit.diffuse_albedo[0], refit.diffuse_albedo[1], refit.diffuse_albedo[2], refit.specular_albedo,
+        lt.0, lt.1, refit.loss, r.x, r.y, r.z, r.w,
         le.0, le.1, if le.0 < refit.loss { "loss biased" } else { "search failure" }
     );
 }

@@ -243,11 +243,12 @@ fn table3_grid_beats_the_papers_mean_errors() {
 }
 
 /// Closed-form check of the robust fit: photo colours that ARE the analysis sphere's colours
-/// at known albedos make the loss zero there, and Gauss-Newton must return to them from a
-/// perturbed start.
+/// at known albedos make the loss zero there, and the albedo search (the pattern search every
+/// roughness of the estimator uses) must return to them from a perturbed start.
 #[test]
 fn robust_fit_returns_to_exact_albedos_on_noise_free_sphere_colours() {
-    use swatch::estimate::robust::{fit, PhotoCloud, RobustParams, SphereSamples};
+    use swatch::estimate::robust::{PhotoCloud, RobustParams, SphereSamples};
+    use swatch::estimate::search::{fit_albedos, PatternSearch};
     use swatch::render::{diffuse_basis, AnalysisSphere};
     let probe = sample_probe();
     let integ = Integrator::new(&probe);
@@ -259,12 +260,14 @@ fn robust_fit_returns_to_exact_albedos_on_noise_free_sphere_colours() {
     let colours = samples.radiance(rd, rs);
     let cloud = PhotoCloud::new(&colours, 0.0, 100_000);
     let start = glam::Vec4::new(0.5, 0.22, 0.15, 0.03);
-    let f = fit(&cloud, &samples, start, 1.0, &params);
-    eprintln!("fit {:?} {} loss {} in {} iterations", f.diffuse_albedo, f.specular_albedo, f.loss, f.iterations);
-    for k in 0..3 {
-        assert!((f.diffuse_albedo[k] - rd[k]).abs() < 2e-3, "{:?}", f.diffuse_albedo);
+    let search = PatternSearch { initial_step: 0.15, final_step: params.final_step, max_evaluations: params.max_evaluations };
+    let f = fit_albedos(&cloud, &samples, start, 1.0, &search, &params);
+    let t = f.theta;
+    eprintln!("fit {t:?} loss {} in {} evaluations", f.loss, f.evaluations);
+    for (k, &want) in rd.iter().enumerate() {
+        assert!((t[k] - want).abs() < 2e-3, "{t:?}");
     }
-    assert!((f.specular_albedo - rs).abs() < 2e-3, "{}", f.specular_albedo);
+    assert!((t.w - rs).abs() < 2e-3, "{}", t.w);
     assert!(f.loss < 1e-2, "loss {}", f.loss);
 }
 

@@ -350,6 +350,12 @@ pub const REFINE_STEP: f32 = 0.02;
 /// First pattern-search step of a fit from a coarse scan or the diffuse initialisation.
 pub const COLD_STEP: f32 = 0.1;
 
+/// Index of the lowest-loss fit among the grid's (0 when none).
+fn lowest(fits: &[Option<search::AlbedoFit>]) -> usize {
+    let loss_of = |k: usize| fits[k].map_or(f32::INFINITY, |f| f.loss);
+    (0..fits.len()).min_by(|&a, &b| loss_of(a).total_cmp(&loss_of(b))).unwrap_or(0)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn robust_search(
     prepared: &PreparedPhoto,
@@ -461,8 +467,7 @@ fn robust_search(
     // whichever anchor the sweep came from.
     for _ in 0..PROPAGATION_SWEEPS {
         // Only around the profile's minimum, where the estimate and its interval are read.
-        let loss_of = |k: usize| best[k].map_or(f32::INFINITY, |f| f.loss);
-        let k0 = (0..n).min_by(|&a, &b| loss_of(a).total_cmp(&loss_of(b))).unwrap_or(0);
+        let k0 = lowest(&best);
         let window = k0.saturating_sub(PROPAGATION_WINDOW)..(k0 + PROPAGATION_WINDOW + 1).min(n);
         let improved: Vec<(usize, AlbedoFit)> = window
             .into_par_iter()
@@ -490,8 +495,7 @@ fn robust_search(
         }
     }
     // Polish the lowest point and its neighbours at full tolerance.
-    let loss_of = |k: usize| best[k].map_or(f32::INFINITY, |f| f.loss);
-    let k0 = (0..n).min_by(|&a, &b| loss_of(a).total_cmp(&loss_of(b))).unwrap_or(0);
+    let k0 = lowest(&best);
     let polish: Vec<usize> = (k0.saturating_sub(1)..=(k0 + 1).min(n - 1)).collect();
     let polished: Vec<(usize, AlbedoFit)> = polish
         .par_iter()

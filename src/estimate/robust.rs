@@ -5,18 +5,16 @@
 //!
 //! * Every photo colour of a convex object is produced by some normal, so the photo's colours
 //!   lie on the sphere's 2-D colour surface. The forward term is a Huber penalty on the distance
-//!   from each photo colour to the nearest sphere colour (point-to-plane on the colour surface
-//!   plus a little point-to-point), in sqrt-radiance space, where shot noise is uniform, and in
-//!   units of the photo's own noise level.
+//!   from each photo colour to that surface (a soft minimum, over the nearest sphere colour and
+//!   its grid neighbours, of point-to-plane plus a little point-to-point), in sqrt-radiance
+//!   space, where shot noise is uniform, and in units of the photo's own noise level.
 //! * A convex object also shows every front-facing normal, so the reverse term penalises sphere
 //!   colours (normals within `reverse_max_angle_deg` of the view) that no photo colour is near.
 //!   It stops the fit from preferring a surface that merely sweeps more volume (the upward
 //!   rho_s bias of a one-sided fit with weak specular).
-//! * Radiance is affine in (rho_d, rho_s), so Gauss-Newton with exact Jacobians converges in
-//!   a few iterations; roughness is searched on a log grid and refined continuously by golden
-//!   section, rendering the sphere at each trial value (no interpolation between grid values).
+//! * This module is the loss; `search.rs` minimises it over the albedos at each m and
+//!   `robust_search` (mod.rs) over m, as a profile.
 
-use super::FitSample;
 use crate::image::luminance;
 use crate::render::{diffuse_basis, specular_basis, AnalysisSphere, Integrator};
 use crate::render::sphere::patch_normals;
@@ -39,16 +37,8 @@ pub struct RobustParams {
     pub reverse_weight: f32,
     /// Sphere normals further than this from the view direction are left out of the reverse term.
     pub reverse_max_angle_deg: f32,
-    /// Exponent of the reverse term's per-sample weight (1 - dominant light's share)^k: a
-    /// sphere colour dominated by the dominant light's highlight, which a photo's pixels may
-    /// average away, is not required to be covered; the rest of the colour surface is.
-    pub reverse_diffuse_power: f32,
     /// The photo's colours are merged in sqrt-radiance cells until at most this many remain.
     pub max_photo_points: usize,
-    /// Gauss-Newton iterations per roughness value, at most.
-    pub max_iterations: usize,
-    /// Stop when no albedo moves by more than this.
-    pub tolerance: f32,
     /// Pattern search over the albedos stops when its step (log units) falls below this.
     pub final_step: f32,
     /// Loss evaluations of one albedo fit, at most.
@@ -66,10 +56,7 @@ impl Default for RobustParams {
             point_to_point: 0.05,
             reverse_weight: 0.5,
             reverse_max_angle_deg: 70.0,
-            reverse_diffuse_power: 0.0,
             max_photo_points: 3000,
-            max_iterations: 25,
-            tolerance: 2e-4,
             final_step: 0.004,
             max_evaluations: 400,
             highlight_patch: 17,
@@ -157,13 +144,10 @@ pub struct SphereSamples {
     cd: Vec<[f32; 3]>,
     cs_a: Vec<[f32; 3]>,
     cs_b: Vec<[f32; 3]>,
-    bright: Vec<[f32; 2]>,
     /// Grid neighbours right, down, left and up (the opposite one, or itself, at an edge).
     neighbours: Vec<[u32; 4]>,
     reverse: Vec<bool>,
 }
-
-
 
 /// The analysis sphere's normals, each with its right and lower grid neighbour (or the
 /// opposite one at the rim), and whether it enters the reverse term.
@@ -233,7 +217,7 @@ impl SphereSamples {
         let mut cd = base_cd.to_vec();
         cd.extend(diffuse_basis(integrator, &normals[base_cd.len()..]));
         let spec = specular_basis(integrator, &normals, m);
-        Self { m, cd, cs_a: spec.cs_a, cs_b: spec.cs_b, bright: spec.bright, neighbours, reverse }
+        Self { m, cd, cs_a: spec.cs_a, cs_b: spec.cs_b, neighbours, reverse }
     }
 
     /// Radiance of every sample for albedos `rho_d`, `rho_s`.
@@ -241,28 +225,6 @@ impl SphereSamples {
         (0..self.cd.len())
             .map(|i| std::array::from_fn(|k| rho_d[k] * self.cd[i][k] + rho_s * self.cs_a[i][k] + self.cs_b[i][k]))
             .collect()
-    }
-
-    /// rho_s that makes the sphere's brightest sample match the photo's top luminance (Eq. 2),
-    /// clamped to [0, 1]; used only to start the fit.
-    pub fn peak_rho_s(&self, rho_d: [f32; 3], target: f32) -> f32 {
-        let peak = |s: f32| self.radiance(rho_d, s).iter().map(|c| luminance(*c)).fold(0.0f32, f32::max);
-        let (mut lo, mut hi) = (0.0f32, 1.0f32);
-        if peak(lo) >= target {
-            return 0.0;
-        }
-        if peak(hi) <= target {
-            return 1.0;
-        }
-        for _ in 0..30 {
-            let mid = 0.5 * (lo + hi);
-            if peak(mid) < target {
-                lo = mid
-            } else {
-                hi = mid
-            }
-        }
-        0.5 * (lo + hi)
     }
 }
 
@@ -272,62 +234,32 @@ pub const PATCH_CORE_WIDTHS: f32 = 3.0;
 /// Temperature of the soft minimum over a photo colour's candidate residuals, noise units.
 pub const SOFT_MIN_NOISE: f32 = 1.0;
 
-/// Huber penalty of a residual `r` (noise units) and its IRLS weight.
+/// Huber penalty of a residual `r` (noise units).
 #[inline]
-fn huber(r: f32, delta: f32) -> (f32, f32) {
+fn huber(r: f32, delta: f32) -> f32 {
     let a = r.abs();
     if a <= delta {
-        (0.5 * a * a, 1.0)
+        0.5 * a * a
     } else {
-        (delta * (a - 0.5 * delta), delta / a)
+        delta * (a - 0.5 * delta)
     }
 }
 
-/// One evaluation of the loss at parameters `theta = (rho_d, rho_s)`, with the normal
-/// equations of its Gauss-Newton linearisation.
-struct Linearised {
-    loss: f32,
-    forward: f32,
-    hessian: [[f64; 4]; 4],
-    gradient: [f64; 4],
-}
-
-/// The loss at `theta`, with its Gauss-Newton normal equations when `normal_equations`.
-fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustParams, normal_equations: bool) -> Linearised {
+/// The loss at `theta = (rho_d, rho_s)`, split into (total, forward term).
+fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustParams) -> (f32, f32) {
     let rho_d = [theta.x, theta.y, theta.z];
     let rho_s = theta.w;
     let colours = s.radiance(rho_d, rho_s);
     let t: Vec<[f32; 3]> = colours.iter().map(|&c| t_of(c, cloud.eps)).collect();
     let tree: KdTree3 = ImmutableKdTree::new_from_slice(&t);
     let inv_sigma = 1.0 / cloud.sigma;
-    // d T_k / d theta for sample j: channel k depends on rho_d[k] and rho_s only.
-    let jac = |j: usize| -> [[f32; 4]; 3] {
-        std::array::from_fn(|k| {
-            let g = 0.5 / t[j][k];
-            let mut row = [0.0; 4];
-            row[k] = g * s.cd[j][k];
-            row[3] = g * s.cs_a[j][k];
-            row
-        })
-    };
-    let mut h = [[0f64; 4]; 4];
-    let mut g = [0f64; 4];
-    let mut add_row = |w: f64, r: f32, grad: [f32; 4]| {
-        for a in 0..4 {
-            g[a] += w * r as f64 * grad[a] as f64;
-            for b in 0..4 {
-                h[a][b] += w * grad[a] as f64 * grad[b] as f64;
-            }
-        }
-    };
     let mu = params.point_to_point;
     let mut forward = 0.0f64;
     let wsum: f64 = cloud.weights.iter().map(|&w| w as f64).sum();
     for (i, p) in cloud.points.iter().enumerate() {
-        // The residual is the smallest (plane + point) residual over the nearest sphere colour
-        // and its grid neighbours: a minimum of functions continuous in theta, so the loss
-        // barely moves when the nearest colour changes.
-        let (mut r, mut j, mut e, mut nu, mut rp) = (f32::INFINITY, 0usize, Vec3::ZERO, Vec3::ZERO, 0.0f32);
+        // The residual is a soft minimum of the (plane + point) residuals over the nearest
+        // sphere colour and its grid neighbours: continuous in theta, so the loss barely moves
+        // when the nearest colour changes.
         let nearest = tree.nearest_one::<SquaredEuclidean>(p).item as usize;
         let adj = s.neighbours[nearest];
         let mut cands = [nearest, adj[0] as usize, adj[1] as usize, adj[2] as usize, adj[3] as usize];
@@ -345,31 +277,16 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
             let rpc = nc.dot(ec);
             let rc = (rpc * rpc + mu * ec.length_squared()).sqrt() * inv_sigma;
             r2s[slot] = rc * rc;
-            if rc < r {
-                (r, j, e, nu, rp) = (rc, jc, ec, nc, rpc);
-            }
         }
         // Soft minimum over the candidates (temperature SOFT_MIN_NOISE noise units): smooth in
         // theta where two candidates are about equally near, equal to the minimum elsewhere.
         let t2 = 2.0 * SOFT_MIN_NOISE * SOFT_MIN_NOISE;
-        let r2min = r * r;
+        let r2min = r2s.iter().copied().fold(f32::INFINITY, f32::min);
         let sum: f32 = r2s.iter().filter(|x| x.is_finite()).map(|&x| (-(x - r2min) / t2).exp()).sum();
         let r = (r2min - t2 * sum.max(1.0).ln()).max(0.0).sqrt();
-        let (rho, wt) = huber(r, params.huber_delta);
+        let rho = huber(r, params.huber_delta);
         let w = cloud.weights[i] as f64 / wsum;
         forward += w * rho as f64;
-        if !normal_equations {
-            continue;
-        }
-        let jj = jac(j);
-        let w = w * wt as f64 * (inv_sigma * inv_sigma) as f64;
-        // Residual e = p - T(theta): d e / d theta = -J.
-        let grad_plane: [f32; 4] = std::array::from_fn(|a| -(nu.x * jj[0][a] + nu.y * jj[1][a] + nu.z * jj[2][a]));
-        add_row(w, rp, grad_plane);
-        for k in 0..3 {
-            let gk: [f32; 4] = std::array::from_fn(|a| -mu.sqrt() * jj[k][a]);
-            add_row(w, mu.sqrt() * e[k], gk);
-        }
     }
     let mut reverse = 0.0f64;
     if params.reverse_weight > 0.0 {
@@ -379,98 +296,11 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
             let i = cloud.tree.nearest_one::<SquaredEuclidean>(&t[j]).item as usize;
             let e = Vec3::from(t[j]) - Vec3::from(cloud.points[i]);
             let r = e.length() * inv_sigma;
-            let (rho, wt) = huber(r, params.huber_delta);
-            // Exempt the dominant light's highlight, which pixel averaging may take out of the
-            // photo; the rest of the colour surface (diffuse and reflected surroundings) counts.
-            let sun = rho_s * s.bright[j][0] + s.bright[j][1];
-            let total = luminance(colours[j]).max(1e-12);
-            let share = (1.0 - sun / total).clamp(0.0, 1.0).powf(params.reverse_diffuse_power);
-            let w = params.reverse_weight as f64 * share as f64 / n;
-            reverse += w * rho as f64;
-            if !normal_equations {
-                continue;
-            }
-            let jj = jac(j);
-            let w = w * wt as f64 * (inv_sigma * inv_sigma) as f64;
-            for k in 0..3 {
-                add_row(w, e[k], jj[k]);
-            }
+            let w = params.reverse_weight as f64 / n;
+            reverse += w * huber(r, params.huber_delta) as f64;
         }
     }
-    Linearised { loss: (forward + reverse) as f32, forward: forward as f32, hessian: h, gradient: g }
-}
-
-/// Solves the 4x4 system `(H + lambda diag(H)) x = -g` by Gaussian elimination.
-fn solve_step(h: &[[f64; 4]; 4], g: &[f64; 4], lambda: f64) -> Option<Vec4> {
-    let mut a = [[0f64; 5]; 4];
-    for r in 0..4 {
-        for c in 0..4 {
-            a[r][c] = h[r][c];
-        }
-        a[r][r] += lambda * h[r][r].max(1e-12) + 1e-12;
-        a[r][4] = -g[r];
-    }
-    for col in 0..4 {
-        let piv = (col..4).max_by(|&x, &y| a[x][col].abs().total_cmp(&a[y][col].abs()))?;
-        if a[piv][col].abs() < 1e-18 {
-            return None;
-        }
-        a.swap(col, piv);
-        for r in 0..4 {
-            if r != col {
-                let f = a[r][col] / a[col][col];
-                for c in col..5 {
-                    a[r][c] -= f * a[col][c];
-                }
-            }
-        }
-    }
-    let x: [f64; 4] = std::array::from_fn(|r| a[r][4] / a[r][r]);
-    x.iter().all(|v| v.is_finite()).then(|| Vec4::new(x[0] as f32, x[1] as f32, x[2] as f32, x[3] as f32))
-}
-
-/// Fits (rho_d, rho_s) at the roughness of `samples`, starting from `start`.
-///
-/// `max_rho_s` bounds the specular albedo (0 fits a diffuse-only model).
-pub fn fit(cloud: &PhotoCloud, samples: &SphereSamples, start: Vec4, max_rho_s: f32, params: &RobustParams) -> FitSample {
-    let upper = Vec4::new(1.0, 1.0, 1.0, max_rho_s);
-    let clamp = |v: Vec4| v.clamp(Vec4::ZERO, upper);
-    let mut theta = clamp(start);
-    let mut cur = evaluate(cloud, samples, theta, params, true);
-    let mut iterations = 0;
-    let mut lambda = 1e-3;
-    let mut converged = false;
-    while !converged && iterations < params.max_iterations {
-        iterations += 1;
-        let Some(step) = solve_step(&cur.hessian, &cur.gradient, lambda) else { break };
-        let mut accepted = false;
-        let mut scale = 1.0;
-        for _ in 0..5 {
-            let cand = clamp(theta + step * scale);
-            let next = evaluate(cloud, samples, cand, params, true);
-            if next.loss <= cur.loss {
-                let moved = (cand - theta).abs().max_element();
-                theta = cand;
-                cur = next;
-                accepted = true;
-                lambda = (lambda * 0.3).max(1e-6);
-                converged = moved < params.tolerance;
-                break;
-            }
-            scale *= 0.5;
-            lambda *= 4.0;
-        }
-        if !accepted {
-            break;
-        }
-    }
-    FitSample {
-        roughness: samples.m,
-        diffuse_albedo: [theta.x, theta.y, theta.z],
-        specular_albedo: theta.w,
-        loss: cur.loss,
-        iterations,
-    }
+    ((forward + reverse) as f32, forward as f32)
 }
 
 /// Weighted fraction of photo pixels more than `k` noise levels brighter (in every channel's
@@ -497,12 +327,11 @@ impl SphereSamples {
     pub fn lambertian(sphere: &AnalysisSphere, base_cd: &[[f32; 3]], params: &RobustParams) -> Self {
         let (_, neighbours, reverse) = base_samples(sphere, params);
         let zero = vec![[0.0; 3]; base_cd.len()];
-        Self { m: super::ROUGHNESS_RANGE.1, cd: base_cd.to_vec(), cs_a: zero.clone(), cs_b: zero, bright: vec![[0.0; 2]; base_cd.len()], neighbours, reverse }
+        Self { m: super::ROUGHNESS_RANGE.1, cd: base_cd.to_vec(), cs_a: zero.clone(), cs_b: zero, neighbours, reverse }
     }
 }
 
 /// Loss at `theta` split into (total, forward term); for diagnostics and tests.
 pub fn loss_at(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, params: &RobustParams) -> (f32, f32) {
-    let l = evaluate(cloud, samples, theta, params, false);
-    (l.loss, l.forward)
+    evaluate(cloud, samples, theta, params)
 }

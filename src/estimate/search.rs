@@ -2,8 +2,8 @@
 //!
 //! For each m of a fixed log grid the albedos minimise the loss by a derivative-free pattern
 //! search in log albedo (the loss is piecewise smooth in the albedos: nearest-colour
-//! assignments switch, so Gauss-Newton steps stall), warm-started along the grid from both
-//! ends and from anchor fits that start from a coarse (scale, rho_s) scan. The estimate of m is
+//! assignments switch, so Gauss-Newton steps stall), warm-started along the grid outward
+//! from anchor fits that start from a coarse (scale, rho_s) scan. The estimate of m is
 //! the vertex of a parabola in log m through the profile's lowest grid point and its
 //! neighbours, so it moves continuously with the photo; the albedos are refitted there.
 
