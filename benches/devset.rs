@@ -198,7 +198,7 @@ fn main() {
                         use std::io::Write;
                         let line = serde_json::json!({
                             "name": name, "setting": label(method, speed), "half": format!("{:?}", cap.half),
-                            "truth": cap.truth, "estimate": est.brdf, "fits": est.fits,
+                            "truth": cap.truth, "estimate": est.brdf, "fits": est.fits, "model_terms": est.model_terms,
                         });
                         if let Ok(mut f) = std::fs::OpenOptions::new().create(true).append(true).open(path) {
                             let _ = writeln!(f, "{line}");

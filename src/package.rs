@@ -30,6 +30,10 @@ pub struct MaterialJson<'a> {
     /// 90 % intervals of the brdf's parameters (absent for the paper method).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub uncertainty: Option<&'a crate::estimate::uncertainty::Uncertainty>,
+    /// Shadowing and interreflection: whether the fit forgave them, the evidence and the
+    /// threshold (absent for the paper method).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model_terms: Option<crate::estimate::robust::ModelTerms>,
     /// Milliseconds per stage.
     pub timings_ms: BTreeMap<String, f64>,
     /// Every setting the estimator ran with (the paper's open choices included).
@@ -133,6 +137,7 @@ impl<'a> MaterialJson<'a> {
                 photo_pixels: est.photo_pixels,
             },
             uncertainty: est.uncertainty.as_ref(),
+            model_terms: est.model_terms,
             timings_ms: est.timings_ms.clone(),
             estimator: settings,
             software: Software::this(),

@@ -29,7 +29,9 @@ fn round_trip(probe: &Probe, truth: &Brdf, shape: &str, size: usize, seed: u64) 
     let (mut photo, mask) = render_shape_supersampled(&integ, truth, &Shape::named(shape).expect("shape"), size, 2);
     swatch::synth::add_shot_noise(&mut photo, &mask, 1000.0, seed);
     let settings = EstimatorSettings::preset(Method::Robust, Speed::Default);
-    estimate(&photo, &mask, None, &integ, &settings, Path::new("synthetic")).expect("estimate")
+    let est = estimate(&photo, &mask, None, &integ, &settings, Path::new("synthetic")).expect("estimate");
+    eprintln!("{shape} {size}px: {:?}", est.model_terms);
+    est
 }
 
 fn report(label: &str, est: &Brdf, truth: &Brdf) -> (f32, f32, f32) {
@@ -294,7 +296,9 @@ fn invariance_scene() -> (Integrator, swatch::image::RgbImage, swatch::image::Ma
 
 fn default_estimate(photo: &swatch::image::RgbImage, mask: &swatch::image::Mask, integ: &Integrator) -> Estimate {
     let settings = EstimatorSettings::preset(Method::Robust, Speed::Default);
-    estimate(photo, mask, None, integ, &settings, Path::new("invariance")).expect("estimate")
+    let est = estimate(photo, mask, None, integ, &settings, Path::new("invariance")).expect("estimate");
+    eprintln!("{:?} {:?}", est.brdf, est.model_terms);
+    est
 }
 
 /// The same material photographed k times brighter: albedos x k within 2 % and m within 6 %.
@@ -399,4 +403,97 @@ fn uniform_grey_surroundings_leave_roughness_undetermined_and_say_so() {
     );
     let u = est.uncertainty.expect("intervals");
     assert!(u.roughness.high / u.roughness.low > 2.0, "{:?}", u.roughness);
+}
+
+/// Noise-free colours of the analysis sphere at known albedos, a fifth of them moved along one
+/// departure from the convex premise (`shadowed`: x 0.4 towards black; otherwise + 0.6 rho_d^2 E,
+/// light interreflected by the object's own diffuse surface), and the loss and fit with and
+/// without that departure forgiven.
+fn departure_case(shadowed: bool) -> (f32, f32, f32, f32, [f32; 2]) {
+    use swatch::estimate::robust::{departure_evidence, loss_at, PhotoCloud, RobustParams, SphereSamples, Terms, EVIDENCE_SIGMAS};
+    use swatch::estimate::search::{fit_albedos, PatternSearch};
+    use swatch::render::{diffuse_basis, AnalysisSphere};
+    let integ = Integrator::new(&sample_probe());
+    let params = RobustParams::default();
+    let sphere = AnalysisSphere::new(44);
+    let cd = diffuse_basis(&integ, &sphere.normals);
+    let samples = SphereSamples::render(&integ, &sphere, &cd, 0.05, &params);
+    let (rd, rs) = ([0.45f32, 0.25, 0.12], 0.05f32);
+    let truth = glam::Vec4::new(rd[0], rd[1], rd[2], rs);
+    let n = cd.len() as f32;
+    let e: [f32; 3] = std::array::from_fn(|k| cd.iter().map(|c| c[k]).sum::<f32>() / n);
+    let colours: Vec<[f32; 3]> = samples
+        .radiance(rd, rs)
+        .into_iter()
+        .enumerate()
+        .map(|(i, c)| match (i % 5 == 0, shadowed) {
+            (false, _) => c,
+            (true, true) => c.map(|x| 0.4 * x),
+            (true, false) => std::array::from_fn(|k| c[k] + 0.6 * rd[k] * rd[k] * e[k]),
+        })
+        .collect();
+    let mut cloud = PhotoCloud::new(&colours, 0.0, 100_000);
+    let evidence = departure_evidence(&cloud, &samples, truth, EVIDENCE_SIGMAS);
+    let plain = loss_at(&cloud, &samples, truth, &params).0;
+    let search = PatternSearch { initial_step: 0.15, final_step: params.final_step, max_evaluations: params.max_evaluations };
+    let start = glam::Vec4::new(0.5, 0.22, 0.15, 0.03);
+    let worst = |t: glam::Vec4| (0..4).map(|k| (t[k] - truth[k]).abs()).fold(0.0, f32::max);
+    let plain_fit = worst(fit_albedos(&cloud, &samples, start, 1.0, &search, &params).theta);
+    cloud.set_terms(if shadowed { Terms { shadowing: true, interreflection: false } } else { Terms { shadowing: false, interreflection: true } });
+    let forgiven = loss_at(&cloud, &samples, truth, &params).0;
+    let forgiven_fit = worst(fit_albedos(&cloud, &samples, start, 1.0, &search, &params).theta);
+    eprintln!("shadowed {shadowed}: evidence {evidence:?}, loss at truth {plain} -> {forgiven}, worst albedo error {plain_fit} -> {forgiven_fit}");
+    (plain, forgiven, plain_fit, forgiven_fit, [evidence.0, evidence.1])
+}
+
+/// Shadowed colours (towards black) are evidence of shadowing, not of interreflection; forgiven,
+/// they cost nothing: the loss at the true albedos drops (measured 1.66 -> 0.36, evidence 0.046
+/// against 0.0066) and the fit still returns to them (the one-sided allowance adds no bias).
+#[test]
+fn shadowing_term_forgives_colours_towards_black_and_the_fit_returns_to_the_albedos() {
+    let (plain, forgiven, plain_fit, forgiven_fit, evidence) = departure_case(true);
+    assert!(evidence[0] > swatch::estimate::robust::RobustParams::default().evidence_fraction, "shadow evidence {evidence:?}");
+    assert!(evidence[1] < evidence[0] / 4.0, "interreflection evidence {evidence:?}");
+    assert!(forgiven < 0.5 * plain, "loss at the truth {plain} -> {forgiven}");
+    assert!(forgiven_fit < 0.005, "albedo error {plain_fit} -> {forgiven_fit}");
+}
+
+/// The same for interreflected light (brighter along rho_d^2 E). Measured: evidence 0.019
+/// (against 0.0099 towards black), loss at the truth 1.12 -> 0.33.
+#[test]
+fn interreflection_term_forgives_colours_along_rho_d_squared_and_the_fit_returns_to_the_albedos() {
+    let (plain, forgiven, plain_fit, forgiven_fit, evidence) = departure_case(false);
+    assert!(evidence[1] > swatch::estimate::robust::RobustParams::default().evidence_fraction, "interreflection evidence {evidence:?}");
+    // Measured 0.0099 against 0.019: brighter colours whose nearest sphere colour is a brighter
+    // normal leave residuals towards black too; interreflection still has the larger share.
+    assert!(evidence[0] < evidence[1], "shadow evidence {evidence:?}");
+    assert!(forgiven < 0.5 * plain, "loss at the truth {plain} -> {forgiven}");
+    assert!(forgiven_fit < 0.005, "albedo error {plain_fit} -> {forgiven_fit}");
+}
+
+/// A convex render with a cast shadow painted in (a band over a third of the object darkened to
+/// 35 %, as if an occluder hid most of the probe there): the automatic choice sees the evidence,
+/// models shadowing and records why; on the same render without the shadow it models nothing.
+/// What the term does to the estimate is measured on the dev set (`cargo bench --bench devset`),
+/// not here: on this painted case both fits are poor (measured: rho_d off by 0.11 with the term,
+/// rho_s collapsing to 0 without it).
+#[test]
+fn painted_shadow_is_detected_and_recorded() {
+    let (integ, photo, mask, _) = invariance_scene();
+    let clean = default_estimate(&photo, &mask, &integ);
+    let terms = clean.model_terms.expect("robust estimates record their terms");
+    assert!(!terms.shadowing.used && !terms.interreflection.used, "clean convex render: {terms:?}");
+    let mut shadowed = photo.clone();
+    let (w, h) = (photo.width, photo.height);
+    for y in 0..h {
+        for x in 0..w {
+            if x + y < (w + h) / 3 + w / 6 && x + y > w / 6 {
+                let c = &mut shadowed.pixels[y * w + x];
+                *c = c.map(|v| 0.35 * v);
+            }
+        }
+    }
+    let terms = default_estimate(&shadowed, &mask, &integ).model_terms.expect("terms");
+    assert!(terms.shadowing.used, "{terms:?}");
+    assert!(terms.shadowing.evidence > 3.0 * terms.shadowing.threshold, "{terms:?}");
 }

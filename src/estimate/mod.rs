@@ -17,7 +17,7 @@ use crate::render::{diffuse_basis, specular_basis, AnalysisSphere, Integrator};
 use glam::{Vec3, Vec4};
 use prepare::{PrefilterParams, PreparedPhoto};
 use rayon::prelude::*;
-use robust::{PhotoCloud, RobustParams, SphereSamples};
+use robust::{ModelTerms, PhotoCloud, RobustParams, SphereSamples, EVIDENCE_SIGMAS};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -165,6 +165,8 @@ pub struct Estimate {
     pub timings_ms: BTreeMap<String, f64>,
     /// 90 % intervals of the parameters (robust method only: calibrated for its loss).
     pub uncertainty: Option<uncertainty::Uncertainty>,
+    /// Departures from the convex premise the fit modelled and why (robust method only).
+    pub model_terms: Option<ModelTerms>,
 }
 
 /// `n` log-spaced roughness values covering [0.005, 0.3].
@@ -231,8 +233,12 @@ pub fn estimate_prepared(
     let mut warnings = warnings::photo_warnings(prepared);
     warnings.extend(warnings::probe_warnings(integrator));
     let t = Instant::now();
-    let (fits, highlight, chosen) = match settings.method {
-        Method::Robust => robust_search(prepared, integrator, &sphere, &base_cd, &grid, diffuse_init, settings, &mut timings),
+    let (fits, highlight, chosen, model_terms) = match settings.method {
+        Method::Robust => {
+            let (fits, highlight, chosen, terms) =
+                robust_search(prepared, integrator, &sphere, &base_cd, &grid, diffuse_init, settings, &mut timings);
+            (fits, highlight, chosen, Some(terms))
+        }
         Method::Paper => {
             let bases: Vec<_> = grid.par_iter().map(|&m| specular_basis(integrator, &sphere.normals, m)).collect();
             let peaks: Vec<_> = grid.iter().map(|&m| paper::peak_samples(integrator, m, &settings.paper)).collect();
@@ -253,7 +259,7 @@ pub fn estimate_prepared(
                 })
                 .collect();
             let chosen = (0..fits.len()).min_by(|&a, &b| fits[a].loss.total_cmp(&fits[b].loss)).unwrap_or(0);
-            (fits, true, chosen)
+            (fits, true, chosen, None)
         }
     };
     timings.insert("search".into(), ms_since(t));
@@ -296,6 +302,7 @@ pub fn estimate_prepared(
         photo_pixels: prepared.pixels.len(),
         timings_ms: timings,
         uncertainty,
+        model_terms,
     })
 }
 
@@ -366,10 +373,10 @@ fn robust_search(
     diffuse_init: [f32; 3],
     settings: &EstimatorSettings,
     timings: &mut BTreeMap<String, f64>,
-) -> (Vec<FitSample>, bool, usize) {
-    use search::{fit_albedos, parabola_vertex, scan_starts, AlbedoFit, PatternSearch};
+) -> (Vec<FitSample>, bool, usize, ModelTerms) {
+    use search::{fit_albedos, AlbedoFit, PatternSearch};
     let params = &settings.robust;
-    let cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, params.max_photo_points);
+    let mut cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, params.max_photo_points);
     let pattern = |initial_step: f32| PatternSearch { initial_step, final_step: params.final_step, max_evaluations: params.max_evaluations };
     let sample = |m: f32, f: &AlbedoFit| FitSample {
         roughness: m,
@@ -404,8 +411,15 @@ fn robust_search(
         .fold(f32::INFINITY, f32::min);
     timings.insert("highlight_check".into(), ms_since(t));
     if excess < HIGHLIGHT_FRACTION {
-        let fit = FitSample { specular_albedo: 0.0, ..sample(ROUGHNESS_RANGE.1, &diffuse_fit) };
-        return (vec![fit], false, 0);
+        // Diffuse only; refitted with the departures its residuals show.
+        let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &lambert, diffuse_fit.theta, EVIDENCE_SIGMAS), params.departures, params.evidence_fraction);
+        let mut fit = diffuse_fit;
+        if terms.any() {
+            cloud.set_terms(terms.terms());
+            fit = fit_albedos(&cloud, &lambert, diffuse_fit.theta, 0.0, &pattern(WARM_STEP), params);
+        }
+        let fit = FitSample { specular_albedo: 0.0, ..sample(ROUGHNESS_RANGE.1, &fit) };
+        return (vec![fit], false, 0, terms);
     }
 
     let t = Instant::now();
@@ -413,6 +427,46 @@ fn robust_search(
         grid.par_iter().map(|&m| SphereSamples::render(integrator, sphere, base_cd, m, params)).collect();
     timings.insert("render".into(), ms_since(t));
     let t = Instant::now();
+    let (mut fits, mut chosen) = profile_search(&cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
+    timings.insert("grid".into(), ms_since(t));
+    // Model only what the scene needs: the departures from the convex premise that the best
+    // fit's residuals show are forgiven, and the profile searched again.
+    let t = Instant::now();
+    let best = fits[chosen];
+    let at_best = SphereSamples::render(integrator, sphere, base_cd, best.roughness, params);
+    let theta = Vec4::new(best.diffuse_albedo[0], best.diffuse_albedo[1], best.diffuse_albedo[2], best.specular_albedo);
+    let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &at_best, theta, EVIDENCE_SIGMAS), params.departures, params.evidence_fraction);
+    if terms.any() {
+        cloud.set_terms(terms.terms());
+        (fits, chosen) = profile_search(&cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
+    }
+    timings.insert("departures".into(), ms_since(t));
+    (fits, true, chosen, terms)
+}
+
+/// The profile of the loss over the roughness grid, the albedos fitted at each m (starting
+/// from the diffuse fit `d`), and the refitted parabola vertex; returns the fits and the index
+/// of the estimate among them.
+#[allow(clippy::too_many_arguments)]
+fn profile_search(
+    cloud: &PhotoCloud,
+    grid_samples: &[SphereSamples],
+    grid: &[f32],
+    d: [f32; 3],
+    integrator: &Integrator,
+    sphere: &AnalysisSphere,
+    base_cd: &[[f32; 3]],
+    params: &RobustParams,
+) -> (Vec<FitSample>, usize) {
+    use search::{fit_albedos, parabola_vertex, scan_starts, AlbedoFit, PatternSearch};
+    let pattern = |initial_step: f32| PatternSearch { initial_step, final_step: params.final_step, max_evaluations: params.max_evaluations };
+    let sample = |m: f32, f: &AlbedoFit| FitSample {
+        roughness: m,
+        diffuse_albedo: [f.theta.x, f.theta.y, f.theta.z],
+        specular_albedo: f.theta.w,
+        loss: f.loss,
+        iterations: f.evaluations,
+    };
     // Anchors: a coarse (diffuse scale, rho_s) scan, its best starts fitted in full.
     let mut anchors: Vec<usize> = ANCHOR_ROUGHNESS
         .iter()
@@ -422,9 +476,9 @@ fn robust_search(
     let anchor_fits: Vec<AlbedoFit> = anchors
         .par_iter()
         .map(|&k| {
-            scan_starts(&cloud, &grid_samples[k], d, params.anchor_starts, params)
+            scan_starts(cloud, &grid_samples[k], d, params.anchor_starts, params)
                 .into_iter()
-                .map(|(_, th)| fit_albedos(&cloud, &grid_samples[k], th, 1.0, &pattern(COLD_STEP), params))
+                .map(|(_, th)| fit_albedos(cloud, &grid_samples[k], th, 1.0, &pattern(COLD_STEP), params))
                 .min_by(|a, b| a.loss.total_cmp(&b.loss))
                 .expect("at least one start")
         })
@@ -438,7 +492,7 @@ fn robust_search(
             .iter()
             .map(|f| f.theta)
             .chain(previous)
-            .map(|th| (robust::loss_at(&cloud, &grid_samples[k], th, params).0, th))
+            .map(|th| (robust::loss_at(cloud, &grid_samples[k], th, params).0, th))
             .min_by(|a, b| a.0.total_cmp(&b.0))
             .map(|(_, th)| th)
             .unwrap_or(Vec4::new(d[0], d[1], d[2], 0.04))
@@ -447,7 +501,7 @@ fn robust_search(
         let mut out = Vec::with_capacity(order.len());
         let mut previous: Option<Vec4> = None;
         for k in order {
-            let f = fit_albedos(&cloud, &grid_samples[k], start_for(k, previous), 1.0, &coarse, params);
+            let f = fit_albedos(cloud, &grid_samples[k], start_for(k, previous), 1.0, &coarse, params);
             previous = Some(f.theta);
             out.push((k, f));
         }
@@ -477,12 +531,12 @@ fn robust_search(
                     .into_iter()
                     .flatten()
                     .filter_map(|j| best[j])
-                    .map(|f| (robust::loss_at(&cloud, &grid_samples[k], f.theta, params).0, f.theta))
+                    .map(|f| (robust::loss_at(cloud, &grid_samples[k], f.theta, params).0, f.theta))
                     .min_by(|a, b| a.0.total_cmp(&b.0))?;
                 if l >= own.loss {
                     return None;
                 }
-                let f = fit_albedos(&cloud, &grid_samples[k], th, 1.0, &coarse, params);
+                let f = fit_albedos(cloud, &grid_samples[k], th, 1.0, &coarse, params);
                 (f.loss < own.loss).then_some((k, f))
             })
             .collect();
@@ -499,7 +553,7 @@ fn robust_search(
     let polish: Vec<usize> = (k0.saturating_sub(1)..=(k0 + 1).min(n - 1)).collect();
     let polished: Vec<(usize, AlbedoFit)> = polish
         .par_iter()
-        .filter_map(|&k| best[k].map(|f| (k, fit_albedos(&cloud, &grid_samples[k], f.theta, 1.0, &pattern(WARM_STEP * 0.5), params))))
+        .filter_map(|&k| best[k].map(|f| (k, fit_albedos(cloud, &grid_samples[k], f.theta, 1.0, &pattern(WARM_STEP * 0.5), params))))
         .collect();
     for (k, f) in polished {
         spent[k] += f.evaluations;
@@ -510,11 +564,9 @@ fn robust_search(
     let mut fits: Vec<FitSample> = (0..n)
         .filter_map(|k| best[k].map(|f| FitSample { iterations: spent[k], ..sample(grid[k], &f) }))
         .collect();
-    timings.insert("grid".into(), ms_since(t));
 
     // m: the vertex of the parabola in log m through the lowest grid point and its neighbours,
     // with the albedos refitted there (the sphere rendered at that m).
-    let t = Instant::now();
     // The estimate is that refitted point even where its loss is a little above a grid
     // point's: choosing between them would make m jump.
     let k = (0..fits.len()).min_by(|&a, &b| fits[a].loss.total_cmp(&fits[b].loss)).unwrap_or(0);
@@ -529,10 +581,9 @@ fn robust_search(
         let theta = |f: &FitSample| Vec4::new(f.diffuse_albedo[0], f.diffuse_albedo[1], f.diffuse_albedo[2], f.specular_albedo);
         let from = theta(&fits[a]) * (1.0 - w) + theta(&fits[b]) * w;
         let samples = SphereSamples::render(integrator, sphere, base_cd, m, params);
-        let f = fit_albedos(&cloud, &samples, from, 1.0, &PatternSearch { final_step: params.final_step * 0.25, ..pattern(REFINE_STEP) }, params);
+        let f = fit_albedos(cloud, &samples, from, 1.0, &PatternSearch { final_step: params.final_step * 0.25, ..pattern(REFINE_STEP) }, params);
         fits.push(sample(m, &f));
         chosen = fits.len() - 1;
     }
-    timings.insert("refine".into(), ms_since(t));
-    (fits, true, chosen)
+    (fits, chosen)
 }

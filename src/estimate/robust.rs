@@ -47,6 +47,11 @@ pub struct RobustParams {
     pub highlight_patch: usize,
     /// Best starts of the coarse (scale, rho_s) scan fitted in full at each anchor roughness.
     pub anchor_starts: usize,
+    /// When shadowing and interreflection are forgiven.
+    pub departures: DepartureMode,
+    /// A departure counts as evident when more than this share of the photo's pixels lies more
+    /// than [`EVIDENCE_SIGMAS`] noise levels along it from the colour surface of a fit without it.
+    pub evidence_fraction: f32,
 }
 
 impl Default for RobustParams {
@@ -61,12 +66,98 @@ impl Default for RobustParams {
             max_evaluations: 400,
             highlight_patch: 17,
             anchor_starts: 2,
+            departures: DepartureMode::Auto,
+            evidence_fraction: 0.008,
         }
     }
 }
 
+/// Departures from the convex-object premise that the forward term forgives, beyond
+/// [`ALLOWANCE_MARGIN`] noise levels; chosen per capture from the evidence of a fit without them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Terms {
+    /// Photo colours darker than the colour surface along the line to black (self-shadowing,
+    /// occlusion of part of the probe).
+    pub shadowing: bool,
+    /// Photo colours brighter than the colour surface along rho_d^2 E (light the object's own
+    /// diffuse surface reflects onto it; E the sphere's mean diffuse colour).
+    pub interreflection: bool,
+}
+
+/// When the loss forgives departures from the convex premise.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DepartureMode {
+    /// Each departure where the evidence of a fit without it passes `evidence_fraction`.
+    Auto,
+    /// Never (the plain convex premise).
+    Never,
+    /// Both departures on every capture (for measuring what they cost where absent).
+    Always,
+}
+
+/// Noise levels beyond which a pixel's residual is evidence of a departure.
+pub const EVIDENCE_SIGMAS: f32 = 3.0;
+
+/// One departure's decision, as material.json records it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TermChoice {
+    /// Whether the loss forgave it.
+    pub used: bool,
+    /// Share of the photo's pixels (weighted) that lay along it at the fit without it.
+    pub evidence: f32,
+    /// The share above which it is used in `auto` mode.
+    pub threshold: f32,
+}
+
+/// Which departures from the convex-object premise the estimate modelled, and why.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelTerms {
+    /// How they were chosen.
+    pub mode: DepartureMode,
+    /// Self-shadowing and occlusion (colours towards black).
+    pub shadowing: TermChoice,
+    /// Interreflection (colours brighter along rho_d^2 E).
+    pub interreflection: TermChoice,
+}
+
+impl ModelTerms {
+    /// The choice of `mode` given the (shadowing, interreflection) evidence of a fit without them.
+    pub fn from_evidence(evidence: (f32, f32), mode: DepartureMode, threshold: f32) -> Self {
+        let choose = |e: f32| TermChoice {
+            used: match mode {
+                DepartureMode::Auto => e > threshold,
+                DepartureMode::Never => false,
+                DepartureMode::Always => true,
+            },
+            evidence: e,
+            threshold,
+        };
+        Self { mode, shadowing: choose(evidence.0), interreflection: choose(evidence.1) }
+    }
+
+    /// The departures the loss forgives.
+    pub fn terms(&self) -> Terms {
+        Terms { shadowing: self.shadowing.used, interreflection: self.interreflection.used }
+    }
+
+    /// Whether any departure is forgiven.
+    pub fn any(&self) -> bool {
+        self.shadowing.used || self.interreflection.used
+    }
+}
+
+/// Amounts k of interreflected light (in units of rho_d^2 E, the most a surface lit by a
+/// hemisphere of itself receives) tried for each photo colour; in between, the residual's part
+/// along the departure is forgiven.
+pub const INTERREFLECTION_STEPS: [f32; 4] = [0.125, 0.25, 0.5, 1.0];
+
+/// Residuals up to this many noise levels along an allowed departure still cost as usual, so
+/// that noise alone is not forgiven on one side.
+pub const ALLOWANCE_MARGIN: f32 = 2.0;
+
 /// The photo in the fit's space: merged sqrt-radiance points with pixel counts, a k-d tree
-/// over them, the sqrt offset and the noise level.
+/// over them, the sqrt offset, the noise level and the departures the fit forgives.
 #[derive(Debug)]
 pub struct PhotoCloud {
     points: Vec<[f32; 3]>,
@@ -75,6 +166,7 @@ pub struct PhotoCloud {
     eps: f32,
     sigma: f32,
     top_luminance: f32,
+    terms: Terms,
 }
 
 /// sqrt-radiance transform `T(c) = sqrt(max(c, 0) + eps)` per channel.
@@ -111,7 +203,17 @@ impl PhotoCloud {
             cell *= 1.25;
         };
         let tree = ImmutableKdTree::new_from_slice(&points);
-        Self { points, weights, tree, eps, sigma, top_luminance }
+        Self { points, weights, tree, eps, sigma, top_luminance, terms: Terms::default() }
+    }
+
+    /// The same cloud with the loss forgiving `terms`.
+    pub fn set_terms(&mut self, terms: Terms) {
+        self.terms = terms;
+    }
+
+    /// The departures the loss forgives.
+    pub fn terms(&self) -> Terms {
+        self.terms
     }
 
     /// Noise level used as the loss unit (sqrt-radiance).
@@ -147,6 +249,19 @@ pub struct SphereSamples {
     /// Grid neighbours right, down, left and up (the opposite one, or itself, at an edge).
     neighbours: Vec<[u32; 4]>,
     reverse: Vec<bool>,
+    /// Mean diffuse colour (albedo 1) over the reverse term's normals: the colour E of the
+    /// light a diffuse surface of the object passes on, for the interreflection term.
+    mean_cd: [f32; 3],
+}
+
+/// Mean of `cd` over the samples flagged in `reverse`.
+fn mean_over(cd: &[[f32; 3]], reverse: &[bool]) -> [f32; 3] {
+    let (mut sum, mut n) = (Vec3::ZERO, 0usize);
+    for (c, _) in cd.iter().zip(reverse).filter(|(_, &r)| r) {
+        sum += Vec3::from(*c);
+        n += 1;
+    }
+    (sum / n.max(1) as f32).to_array()
 }
 
 /// The analysis sphere's normals, each with its right and lower grid neighbour (or the
@@ -217,7 +332,8 @@ impl SphereSamples {
         let mut cd = base_cd.to_vec();
         cd.extend(diffuse_basis(integrator, &normals[base_cd.len()..]));
         let spec = specular_basis(integrator, &normals, m);
-        Self { m, cd, cs_a: spec.cs_a, cs_b: spec.cs_b, neighbours, reverse }
+        let mean_cd = mean_over(&cd, &reverse);
+        Self { m, cd, cs_a: spec.cs_a, cs_b: spec.cs_b, neighbours, reverse, mean_cd }
     }
 
     /// Radiance of every sample for albedos `rho_d`, `rho_s`.
@@ -254,29 +370,55 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
     let tree: KdTree3 = ImmutableKdTree::new_from_slice(&t);
     let inv_sigma = 1.0 / cloud.sigma;
     let mu = params.point_to_point;
+    let departures = Departures::new(cloud, s, rho_d);
+    // Shadowing: a photo colour may be any surface colour darkened, so anything in the cone
+    // under the colour surface (sqrt space, apex at black) is explained; its rays are found by
+    // direction.
+    let rays: Option<(Vec<[f32; 3]>, KdTree3)> = cloud.terms.shadowing.then(|| {
+        let dirs: Vec<[f32; 3]> = t.iter().map(|c| Vec3::from(*c).normalize_or_zero().to_array()).collect();
+        let tree = ImmutableKdTree::new_from_slice(&dirs);
+        (dirs, tree)
+    });
     let mut forward = 0.0f64;
     let wsum: f64 = cloud.weights.iter().map(|&w| w as f64).sum();
     for (i, p) in cloud.points.iter().enumerate() {
         // The residual is a soft minimum of the (plane + point) residuals over the nearest
         // sphere colour and its grid neighbours: continuous in theta, so the loss barely moves
         // when the nearest colour changes.
-        let nearest = tree.nearest_one::<SquaredEuclidean>(p).item as usize;
-        let adj = s.neighbours[nearest];
-        let mut cands = [nearest, adj[0] as usize, adj[1] as usize, adj[2] as usize, adj[3] as usize];
-        cands.sort_unstable();
-        let mut r2s = [f32::INFINITY; 5];
-        for (slot, &jc) in cands.iter().enumerate() {
-            if slot > 0 && cands[slot - 1] == jc {
-                continue;
+        let mut r2s = [f32::INFINITY; 5 * (1 + INTERREFLECTION_STEPS.len()) + 1];
+        let mut slot = 0;
+        // The point itself, then (interreflection) the point less k rho_d^2 E for each step k,
+        // each against its nearest sphere colour and that colour's grid neighbours.
+        let mut against_surface = |q: [f32; 3], r2s: &mut [f32]| {
+            let nearest = tree.nearest_one::<SquaredEuclidean>(&q).item as usize;
+            let adj = s.neighbours[nearest];
+            let mut cands = [nearest, adj[0] as usize, adj[1] as usize, adj[2] as usize, adj[3] as usize];
+            cands.sort_unstable();
+            for (k, &jc) in cands.iter().enumerate() {
+                if k > 0 && cands[k - 1] == jc {
+                    continue;
+                }
+                let ec = departures.forgive(Vec3::from(q) - Vec3::from(t[jc]), Vec3::from(t[jc]));
+                let [na, nb, _, _] = s.neighbours[jc];
+                let du = Vec3::from(t[na as usize]) - Vec3::from(t[jc]);
+                let dv = Vec3::from(t[nb as usize]) - Vec3::from(t[jc]);
+                let nc = du.cross(dv).normalize_or_zero();
+                let rpc = nc.dot(ec);
+                let rc = (rpc * rpc + mu * ec.length_squared()).sqrt() * inv_sigma;
+                r2s[slot + k] = rc * rc;
             }
-            let ec = Vec3::from(*p) - Vec3::from(t[jc]);
-            let [na, nb, _, _] = s.neighbours[jc];
-            let du = Vec3::from(t[na as usize]) - Vec3::from(t[jc]);
-            let dv = Vec3::from(t[nb as usize]) - Vec3::from(t[jc]);
-            let nc = du.cross(dv).normalize_or_zero();
-            let rpc = nc.dot(ec);
-            let rc = (rpc * rpc + mu * ec.length_squared()).sqrt() * inv_sigma;
-            r2s[slot] = rc * rc;
+            slot += 5;
+        };
+        against_surface(*p, &mut r2s);
+        if cloud.terms.interreflection {
+            let linear = Vec3::from(*p) * Vec3::from(*p) - Vec3::splat(cloud.eps);
+            for &k in &INTERREFLECTION_STEPS {
+                let q = t_of((linear - k * departures.interreflected).to_array(), cloud.eps);
+                against_surface(q, &mut r2s);
+            }
+        }
+        if let Some((dirs, ray_tree)) = &rays {
+            r2s[r2s.len() - 1] = under_surface_residual(Vec3::from(*p), &t, dirs, ray_tree, &s.neighbours, departures.margin) * inv_sigma * inv_sigma;
         }
         // Soft minimum over the candidates (temperature SOFT_MIN_NOISE noise units): smooth in
         // theta where two candidates are about equally near, equal to the minimum elsewhere.
@@ -303,6 +445,114 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
     ((forward + reverse) as f32, forward as f32)
 }
 
+/// Squared distance (sqrt-radiance units) from `p` to the cone under the colour surface `t`:
+/// zero when `p` lies between the rays of a grid triangle around its nearest ray (by direction)
+/// and no further out than the surface plus `margin`; otherwise its distance to that ray, or
+/// infinite when it lies above the surface (the ordinary residual covers that side).
+fn under_surface_residual(p: Vec3, t: &[[f32; 3]], dirs: &[[f32; 3]], ray_tree: &KdTree3, neighbours: &[[u32; 4]], margin: f32) -> f32 {
+    let len = p.length();
+    if len <= 0.0 {
+        return 0.0;
+    }
+    let j = ray_tree.nearest_one::<SquaredEuclidean>(&(p / len).to_array()).item as usize;
+    let tj = Vec3::from(t[j]);
+    let adj = neighbours[j];
+    for k in 0..4 {
+        let (a, b) = (Vec3::from(t[adj[k] as usize]), Vec3::from(t[adj[(k + 1) % 4] as usize]));
+        let m = glam::Mat3::from_cols(tj, a, b);
+        let det = m.determinant();
+        if det.abs() < 1e-12 {
+            continue;
+        }
+        let w = m.inverse() * p;
+        if w.min_element() >= 0.0 {
+            // p = lambda x (a point of the triangle), lambda = sum of w: under it when <= 1.
+            let lambda = w.x + w.y + w.z;
+            let surface = p / lambda.max(1e-12);
+            return if (lambda - 1.0) * surface.length() <= margin { 0.0 } else { f32::INFINITY };
+        }
+    }
+    let u = Vec3::from(dirs[j]);
+    let along = p.dot(u);
+    if along > tj.length() + margin {
+        return f32::INFINITY;
+    }
+    (p - along * u).length_squared()
+}
+
+/// The allowed departures of one evaluation (see [`Terms`]), in sqrt-radiance space.
+struct Departures {
+    terms: Terms,
+    /// Linear-RGB direction of interreflected light, rho_d^2 E.
+    interreflected: Vec3,
+    margin: f32,
+}
+
+impl Departures {
+    fn new(cloud: &PhotoCloud, s: &SphereSamples, rho_d: [f32; 3]) -> Self {
+        let rho = Vec3::from(rho_d).max(Vec3::ZERO);
+        Self { terms: cloud.terms, interreflected: rho * rho * Vec3::from(s.mean_cd), margin: ALLOWANCE_MARGIN * cloud.sigma }
+    }
+
+    /// Directions (unit, sqrt space) of the departures at the sphere colour `ts`: towards black
+    /// (T(v c) = sqrt(v) T(c) up to eps) and along interreflected light (dT = dc / 2T).
+    fn directions(&self, ts: Vec3) -> [Option<Vec3>; 2] {
+        let shadow = self.terms.shadowing.then(|| -ts.normalize_or_zero());
+        let inter = self.terms.interreflection.then(|| (self.interreflected / ts.max(Vec3::splat(1e-6))).normalize_or_zero());
+        [shadow, inter]
+    }
+
+    /// The residual `e` (photo minus sphere colour `ts`, sqrt space) less its parts along the
+    /// allowed departures beyond the noise margin.
+    #[inline]
+    fn forgive(&self, mut e: Vec3, ts: Vec3) -> Vec3 {
+        if !self.terms.interreflection {
+            return e;
+        }
+        // Shadowing is the cone under the surface (`under_surface_residual`), not a direction here.
+        if let [_, Some(d)] = self.directions(ts) {
+            let along = e.dot(d) - self.margin;
+            if along > 0.0 {
+                e -= along * d;
+            }
+        }
+        e
+    }
+}
+
+/// Evidence for each departure at `theta`: the weighted fraction of photo pixels whose residual
+/// to the nearest sphere colour is more than `k` noise levels along it and mostly along it
+/// (its remainder smaller than that part). Returns (shadowing, interreflection).
+pub fn departure_evidence(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, k: f32) -> (f32, f32) {
+    let rho_d = [theta.x, theta.y, theta.z];
+    let colours = samples.radiance(rho_d, theta.w);
+    let t: Vec<[f32; 3]> = colours.iter().map(|&c| t_of(c, cloud.eps)).collect();
+    let tree: KdTree3 = ImmutableKdTree::new_from_slice(&t);
+    let all = Departures { terms: Terms { shadowing: true, interreflection: true }, ..Departures::new(cloud, samples, rho_d) };
+    let (mut shadow, mut inter, mut total) = (0.0f64, 0.0f64, 0.0f64);
+    for (p, &w) in cloud.points.iter().zip(&cloud.weights) {
+        let j = tree.nearest_one::<SquaredEuclidean>(p).item as usize;
+        let ts = Vec3::from(t[j]);
+        let e = Vec3::from(*p) - ts;
+        let [ds, di] = all.directions(ts);
+        let evident = |d: Option<Vec3>| {
+            d.is_some_and(|d| {
+                let along = e.dot(d);
+                along > k * cloud.sigma && (e - along * d).length() < along
+            })
+        };
+        if evident(ds) {
+            shadow += w as f64;
+        }
+        if evident(di) {
+            inter += w as f64;
+        }
+        total += w as f64;
+    }
+    let t = total.max(1.0);
+    ((shadow / t) as f32, (inter / t) as f32)
+}
+
 /// Weighted fraction of photo pixels more than `k` noise levels brighter (in every channel's
 /// sum) than the nearest colour of `samples` at `theta`: the evidence for a highlight the
 /// model at `theta` does not explain.
@@ -327,7 +577,8 @@ impl SphereSamples {
     pub fn lambertian(sphere: &AnalysisSphere, base_cd: &[[f32; 3]], params: &RobustParams) -> Self {
         let (_, neighbours, reverse) = base_samples(sphere, params);
         let zero = vec![[0.0; 3]; base_cd.len()];
-        Self { m: super::ROUGHNESS_RANGE.1, cd: base_cd.to_vec(), cs_a: zero.clone(), cs_b: zero, neighbours, reverse }
+        let mean_cd = mean_over(base_cd, &reverse);
+        Self { m: super::ROUGHNESS_RANGE.1, cd: base_cd.to_vec(), cs_a: zero.clone(), cs_b: zero, neighbours, reverse, mean_cd }
     }
 }
 
