@@ -475,8 +475,7 @@ fn interreflection_term_forgives_colours_along_rho_d_squared_and_the_fit_returns
 /// 35 %, as if an occluder hid most of the probe there): the automatic choice sees the evidence,
 /// models shadowing and records why; on the same render without the shadow it models nothing.
 /// What the term does to the estimate is measured on the dev set (`cargo bench --bench devset`),
-/// not here: on this painted case both fits are poor (measured: rho_d off by 0.11 with the term,
-/// rho_s collapsing to 0 without it).
+/// not here (a uniform 35 % darkening is not what self-shadowing does to a real photo).
 #[test]
 fn painted_shadow_is_detected_and_recorded() {
     let (integ, photo, mask, _) = invariance_scene();
