@@ -22,14 +22,102 @@ fn photo(integ: &Integrator, brdf: &Brdf, ex: &MesoExemplar, x0: i64, y0: i64, w
     render_flat(integ, brdf, w, h, &n, &o).expect("render")
 }
 
+/// One capture of `../shared/data/meso_devset`, synthesised with its true BRDF, measured
+/// against its true master-tile normals (issue 12's targets).
+fn devset_case(dir: &Path, out: Option<&Path>) {
+    use swatch::mesostructure::stats::{angle_deg, distinct_normals, edge_statistic, mean_normal, rms_slope, slope_tv_distance};
+    let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("?").to_string();
+    let spec = swatch::capture::CaptureSpec::load(&dir.join("capture.toml")).expect("capture.toml");
+    let ms = spec.mesostructure.expect("[mesostructure]");
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).expect("truth.json")).expect("truth.json");
+    let f = |k: &str| truth[k].as_f64().expect("truth field") as f32;
+    let rho_d = truth["diffuse_albedo"].as_array().expect("rho_d");
+    let brdf = Brdf {
+        diffuse_albedo: std::array::from_fn(|k| rho_d[k].as_f64().expect("rho_d") as f32),
+        specular_albedo: f("specular_albedo"),
+        roughness: f("roughness"),
+    };
+    let px_per_texel = truth["mesostructure"]["photo_px_per_texel"].as_f64().unwrap_or(f64::NAN);
+    let photo = swatch::io::read_radiance(&dir.join("exemplar.exr")).expect("exemplar.exr");
+    let (probe, _) = load_probe(&dir.join("probe.exr"), ProbeLayout::Equirect { yaw_deg: spec.probe.yaw_deg }).expect("probe");
+    let integ = Integrator::new(&probe);
+    let tile = swatch::mesostructure::crop_master_tile(&photo, ms.master_tile).expect("master tile");
+    let truth_img = swatch::io::read_radiance(&dir.join("truth_normal.exr")).expect("truth_normal.exr");
+    let truth_n: Vec<glam::Vec3> = truth_img.pixels.iter().map(|&p| glam::Vec3::from(p).normalize_or(glam::Vec3::Z)).collect();
+    let ex = load(&default_calib_dir(), &ms.exemplar).expect("exemplar");
+    // Baseline: random crops of the right exemplar (1:1), which never look at the photo.
+    let mut rng = swatch::synth::SplitMix64(11);
+    let (tw, th) = (tile.width, tile.height);
+    let crops = 16;
+    let mut tv_crop = 0.0;
+    for _ in 0..crops {
+        let x0 = (rng.uniform() * (ex.width - tw) as f64) as i64;
+        let y0 = (rng.uniform() * (ex.height - th) as f64) as i64;
+        tv_crop += slope_tv_distance(&ex.window(x0, y0, tw, th).0, &truth_n) / crops as f64;
+    }
+    let t = Instant::now();
+    let m = synthesize(&tile, &brdf, &integ, &ex, &SynthesisSettings::default()).expect("synthesis");
+    let secs = t.elapsed().as_secs_f64();
+    let q = &m.quality;
+    let n = m.large.size;
+    let rms_t = rms_slope(&truth_n);
+    println!(
+        "{name:<24} TV tile {:.3} texture {:.3} (random crop {tv_crop:.3}); RMS slope tile {:.2}x texture {:.2}x truth ({rms_t:.3}); \
+         mean normal tilt tile {:.1} texture {:.1} deg (truth {:.1}); re-render {:.3} flat {:.3} (ratio {:.2}); \
+         edge p99/mean texture {:.2} tile {:.2} truth {:.2}; distinct normals {}/{}; scale ratio {:.2} (true {px_per_texel}); {secs:.2} s",
+        slope_tv_distance(&m.tile_normals, &truth_n),
+        slope_tv_distance(&m.large.normals, &truth_n),
+        rms_slope(&m.tile_normals) / rms_t,
+        rms_slope(&m.large.normals) / rms_t,
+        angle_deg(mean_normal(&m.tile_normals), glam::Vec3::Z),
+        angle_deg(mean_normal(&m.large.normals), glam::Vec3::Z),
+        angle_deg(mean_normal(&truth_n), glam::Vec3::Z),
+        q.rerender_error,
+        q.flat_baseline_error,
+        q.rerender_error / q.flat_baseline_error,
+        edge_statistic(n, n, &m.large.normals),
+        edge_statistic(tw, th, &m.tile_normals),
+        edge_statistic(tw, th, &truth_n),
+        distinct_normals(&m.large.normals),
+        n * n,
+        q.scale_ratio,
+    );
+    for w in &m.warnings {
+        println!("  warning: {w}");
+    }
+    if let Some(out) = out {
+        let d = out.join(&name);
+        std::fs::create_dir_all(&d).expect("output folder");
+        swatch::mesostructure::write_mesostructure(&d, &m, &brdf, &integ).expect("package files");
+    }
+}
+
 fn main() {
+    let filter = std::env::args().nth(1).filter(|a| !a.starts_with('-'));
+    let out = std::env::var_os("MESO_OUT").map(std::path::PathBuf::from);
+    let devset = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/meso_devset");
+    if filter.as_deref().is_none_or(|f| "devset".contains(f)) {
+        if devset.is_dir() {
+            let mut dirs: Vec<_> = std::fs::read_dir(&devset).expect("meso_devset").flatten().map(|e| e.path()).filter(|p| p.join("capture.toml").is_file()).collect();
+            dirs.sort();
+            println!("meso_devset (true BRDF of truth.json; targets: TV <= random crop, RMS slope within 10 %, tilt < 2 deg, re-render < 0.5 flat, <= 3 s)");
+            for d in &dirs {
+                devset_case(d, out.as_deref());
+            }
+        } else {
+            println!("skipping the meso_devset cases: {} is absent", devset.display());
+        }
+        if filter.is_some() {
+            return;
+        }
+    }
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sample_capture/probe.exr");
     let (raw, _) = load_probe(&path, ProbeLayout::Equirect { yaw_deg: 0.0 }).expect("probe");
     let yaw = swatch::probe::yaw_placing_brightest_at(&raw.image, 165.0);
     let (probe, _) = load_probe(&path, ProbeLayout::Equirect { yaw_deg: yaw }).expect("probe");
     let integ = Integrator::new(&probe);
     let brdf = Brdf { diffuse_albedo: [0.30, 0.12, 0.08], specular_albedo: 0.05, roughness: 0.08 };
-    let filter = std::env::args().nth(1).filter(|a| !a.starts_with('-'));
     println!("{:<44} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>7}", "case", "source s", "match s", "large s", "match", "rerend", "flat", "scale");
     let cases: Vec<(&str, &str, Neighbourhood, Search, usize)> = vec![
         ("leather_pebble 128 px, 15x15, patchmatch", "leather_pebble", Neighbourhood::Px15, Search::PatchMatch, 128),
@@ -40,7 +128,6 @@ fn main() {
         ("leather_pebble 32 px, 3x3, patchmatch", "leather_pebble", Neighbourhood::Px3, Search::PatchMatch, 32),
         ("leather_pebble 32 px, 3x3, exhaustive", "leather_pebble", Neighbourhood::Px3, Search::Exhaustive, 32),
     ];
-    let out = std::env::var_os("MESO_OUT").map(std::path::PathBuf::from);
     for (case, (label, name, nb, search, size)) in cases.into_iter().enumerate() {
         if filter.as_deref().is_some_and(|f| !label.contains(f)) {
             continue;

@@ -9,6 +9,7 @@ pub mod derive;
 pub mod exemplar;
 pub mod output;
 pub mod source;
+pub mod stats;
 pub mod synthesis;
 pub mod tiling;
 
