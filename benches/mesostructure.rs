@@ -18,7 +18,7 @@ use swatch::render::Integrator;
 
 /// The exemplar's texels `[x0, x0 + w) x [y0, y0 + h)` rendered as a flat front-facing patch.
 fn photo(integ: &Integrator, brdf: &Brdf, ex: &MesoExemplar, x0: i64, y0: i64, w: usize, h: usize) -> RgbImage {
-    let (n, o) = ex.window(x0, y0, w, h);
+    let (n, o) = ex.window(x0, y0, w, h).expect("window inside the exemplar");
     render_flat(integ, brdf, w, h, &n, &o).expect("render")
 }
 
@@ -54,7 +54,7 @@ fn devset_case(dir: &Path, out: Option<&Path>) {
     for _ in 0..crops {
         let x0 = (rng.uniform() * (ex.width - tw) as f64) as i64;
         let y0 = (rng.uniform() * (ex.height - th) as f64) as i64;
-        tv_crop += slope_tv_distance(&ex.window(x0, y0, tw, th).0, &truth_n) / crops as f64;
+        tv_crop += slope_tv_distance(&ex.window(x0, y0, tw, th).expect("window").0, &truth_n) / crops as f64;
     }
     let t = Instant::now();
     let m = synthesize(&tile, &brdf, &integ, &ex, &SynthesisSettings::default()).expect("synthesis");
@@ -65,7 +65,7 @@ fn devset_case(dir: &Path, out: Option<&Path>) {
     println!(
         "{name:<24} TV tile {:.3} texture {:.3} (random crop {tv_crop:.3}); RMS slope tile {:.2}x texture {:.2}x truth ({rms_t:.3}); \
          mean normal tilt tile {:.1} texture {:.1} deg (truth {:.1}); re-render {:.3} flat {:.3} (ratio {:.2}); \
-         edge p99/mean texture {:.2} tile {:.2} truth {:.2}; distinct normals {}/{}; scale ratio {:.2} (true {px_per_texel}); {secs:.2} s",
+         edge p99/mean texture {:.2} tile {:.2} truth {:.2}; distinct normals {}/{}; resampled by {:.2} (true {px_per_texel}), texture-vs-tile TV {:.3}; {secs:.2} s (source {:.2}, match {:.2}, texture {:.2}, quality {:.2})",
         slope_tv_distance(&m.tile_normals, &truth_n),
         slope_tv_distance(&m.large.normals, &truth_n),
         rms_slope(&m.tile_normals) / rms_t,
@@ -81,7 +81,12 @@ fn devset_case(dir: &Path, out: Option<&Path>) {
         edge_statistic(tw, th, &truth_n),
         distinct_normals(&m.large.normals),
         n * n,
-        q.scale_ratio,
+        q.scale.factor,
+        q.texture_tv_distance,
+        m.timings.source_ms / 1e3,
+        m.timings.matching_ms / 1e3,
+        m.timings.large_ms / 1e3,
+        m.timings.quality_ms / 1e3,
     );
     for w in &m.warnings {
         println!("  warning: {w}");
@@ -133,7 +138,7 @@ fn main() {
             continue;
         }
         let ex = load(&default_calib_dir(), name).expect("exemplar");
-        let tile = photo(&integ, &brdf, &ex, 400, 300, size, size);
+        let tile = photo(&integ, &brdf, &ex, 300, 300, size, size);
         let settings = SynthesisSettings { neighbourhood: nb, search, source_size: 256, ..SynthesisSettings::default() };
         let t = Instant::now();
         let m = synthesize(&tile, &brdf, &integ, &ex, &settings).expect("synthesis");
@@ -165,3 +170,4 @@ fn main() {
               match = relative matching error, rerend = re-render relative RMS (log space), flat = the same for a flat surface, \
               scale = photo/source texture-scale ratio");
 }
+

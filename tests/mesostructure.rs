@@ -400,7 +400,8 @@ mod synthesis {
     use glam::Vec3;
     use swatch::brdf::Brdf;
     use swatch::image::RgbImage;
-    use swatch::mesostructure::source::{render_flat, render_source_tile, tangent_frame, to_world};
+    use swatch::mesostructure::source::{render_flat, render_flat_source, tangent_frame, to_world, ShadingTable};
+    use swatch::mesostructure::stats::{angle_deg, mean_normal, slope, slope_tv_distance, SlopeHistogram};
     use swatch::mesostructure::tiling::{synthesize_tileable, TilingSettings};
     use swatch::mesostructure::{
         crop_master_tile, default_calib_dir, load, synthesize, write_mesostructure, MesoExemplar, Mesostructure,
@@ -515,32 +516,120 @@ mod synthesis {
     }
 
     #[test]
-    fn source_tile_keeps_what_shaded_each_pixel() {
+    fn shading_table_matches_direct_shading() {
+        // The synthesis shades through a table over (n.x, n.y); against the direct integration
+        // on the normals of a real exemplar it must agree to a few per cent of the radiance.
+        let integ = integrator();
+        let ex = exemplar("leather_grain");
+        let table = ShadingTable::for_normals(&integ, BRDF.roughness, &ex.normals);
+        let (n, o) = ex.window(100, 200, 48, 48).unwrap();
+        let exact = render_flat(&integ, &BRDF, 48, 48, &n, &o).unwrap();
+        let tab = table.render(&BRDF, 48, 48, &n, &o).unwrap();
+        let e = rel_rms_log(&tab, &exact);
+        let peak = exact.pixels.iter().map(|p| swatch::image::luminance(*p)).fold(0.0f32, f32::max);
+        let worst = exact.pixels.iter().zip(&tab.pixels)
+            .map(|(a, b)| (swatch::image::luminance(*a) - swatch::image::luminance(*b)).abs() / peak)
+            .fold(0.0f32, f32::max);
+        eprintln!("shading table {}^2 over +-{:.2}: relative RMS (log space) {e:.4}, worst {worst:.4} of the peak", table.size, table.extent);
+        assert!(e < 0.02, "table vs direct shading: {e}");
+        assert!(worst < 0.05, "table vs direct shading, worst pixel {worst} of the peak");
+        // Bad input is an error, not a panic.
+        assert!(table.render(&BRDF, 4, 4, &n[..3], &o[..3]).is_err());
+    }
+
+    #[test]
+    fn flat_source_keeps_what_shaded_each_pixel_and_never_wraps() {
         let integ = integrator();
         let ex = exemplar("leather_pebble");
-        let src = render_source_tile(&integ, &BRDF, &ex, 32, 96.0).unwrap();
+        let table = ShadingTable::for_normals(&integ, BRDF.roughness, &ex.normals);
+        let src = render_flat_source(&table, &BRDF, &ex, 32).unwrap();
         assert_eq!(src.size(), 32);
-        // The highlight of this probe/BRDF sits ~8 deg off the view direction.
-        assert!(src.highlight_tilt_deg < 20.0, "highlight at {} deg", src.highlight_tilt_deg);
         let (x0, y0) = src.origin;
-        let r = src.sphere_radius_px;
+        assert_eq!((x0, y0), (240, 240), "the centred window");
         for j in 0..32 {
             for i in 0..32 {
                 let k = j * 32 + i;
-                let (col, row) = (x0 + i, y0 + j);
-                // Exemplar texel = sphere image pixel, wrapping.
-                assert_eq!(src.tangent_normals[k], ex.normal_at(col as i64, row as i64));
-                assert_eq!(src.occlusion[k], ex.occlusion_at(col as i64, row as i64));
-                let x = (col as f32 + 0.5 - r) / r;
-                let y = -(row as f32 + 0.5 - r) / r;
-                let base = Vec3::new(x, y, (1.0 - x * x - y * y).sqrt());
-                assert!(base.z >= swatch::mesostructure::source::MIN_BASE_NZ);
-                assert!((src.world_normals[k] - to_world(src.tangent_normals[k], base)).length() < 1e-5);
-                assert!(src.appearance.pixels[k].iter().all(|v| v.is_finite() && *v >= 0.0));
+                // Tangent space = camera frame on the flat source: the exemplar's own normal.
+                assert_eq!(src.normals[k], ex.normal_at((x0 + i) as i64, (y0 + j) as i64));
+                assert_eq!(src.occlusion[k], ex.occlusion_at((x0 + i) as i64, (y0 + j) as i64));
+                let direct = table.shade(&BRDF, src.normals[k], src.occlusion[k]);
+                assert!(src.appearance.pixels[k].iter().zip(direct).all(|(a, b)| (a - b).abs() <= 1e-5 * b.abs()));
             }
         }
-        // Too big a crop for the sphere is an error, not a panic.
-        assert!(render_source_tile(&integ, &BRDF, &ex, 256, 100.0).is_err());
+        // A source larger than the exemplar is cut to it, not wrapped round its edge.
+        assert_eq!(render_flat_source(&table, &BRDF, &ex, 4096).unwrap().size(), 512);
+        // Windows that cross the (non-periodic) edge are errors; lookups clamp.
+        let err = ex.window(500, 0, 16, 16).unwrap_err().to_string();
+        assert!(err.contains("not inside") && err.contains("leather_pebble"), "{err}");
+        assert!(ex.window(-1, 0, 16, 16).is_err());
+        assert_eq!(ex.normal_at(-3, 5), ex.normal_at(0, 5));
+        assert_eq!(ex.normal_at(600, 5), ex.normal_at(511, 5));
+    }
+
+    #[test]
+    fn resampling_never_reads_across_the_edge() {
+        // Left half +x-facing, right half -x-facing: a periodic lookup would blend the two at
+        // the outer columns; a clamped one keeps them pure.
+        let (w, h) = (16usize, 8usize);
+        let a = Vec3::new(0.3, 0.0, 1.0).normalize();
+        let b = Vec3::new(-0.3, 0.0, 1.0).normalize();
+        let normals: Vec<Vec3> = (0..w * h).map(|i| if i % w < w / 2 { a } else { b }).collect();
+        let occlusion: Vec<f32> = (0..w * h).map(|i| if i % w < w / 2 { 1.0 } else { 0.5 }).collect();
+        let ex = MesoExemplar { name: "halves".into(), width: w, height: h, normals, occlusion };
+        for scale in [0.75f32, 1.0, 1.5, 2.5] {
+            let r = ex.resampled(scale).unwrap();
+            assert_eq!((r.width, r.height), ((w as f32 * scale).round() as usize, (h as f32 * scale).round() as usize));
+            for row in 0..r.height {
+                assert!((r.normal_at(0, row as i64) - a).length() < 1e-6, "scale {scale}: left edge blended");
+                assert!((r.normal_at(r.width as i64 - 1, row as i64) - b).length() < 1e-6, "scale {scale}: right edge blended");
+                assert!((r.occlusion_at(0, row as i64) - 1.0).abs() < 1e-6);
+                assert!((r.occlusion_at(r.width as i64 - 1, row as i64) - 0.5).abs() < 1e-6);
+            }
+            assert!(r.normals.iter().all(|n| (n.length() - 1.0).abs() < 1e-5));
+        }
+        // Resampling a real map keeps its slopes' distribution.
+        let leather = exemplar("leather_grain");
+        let up = leather.resampled(1.5).unwrap();
+        let tv = slope_tv_distance(&leather.normals, &up.normals);
+        eprintln!("leather_grain resampled by 1.5: slope histogram TV {tv:.3} from the original");
+        assert!(tv < 0.1, "resampling changed the slopes: TV {tv}");
+        assert!(ex.resampled(0.0).is_err() && ex.resampled(f32::NAN).is_err() && ex.resampled(0.1).is_err());
+    }
+
+    #[test]
+    fn slope_statistics_match_closed_forms() {
+        let flat = vec![Vec3::Z; 100];
+        assert_eq!(swatch::mesostructure::stats::rms_slope(&flat), 0.0);
+        // Slope (0.5, -0.25) everywhere: RMS sqrt(0.3125), mean normal that normal, one bin.
+        let n = Vec3::new(0.5, -0.25, 1.0).normalize();
+        let tilted = vec![n; 100];
+        let (sx, sy) = slope(n);
+        assert!((sx - 0.5).abs() < 1e-6 && (sy + 0.25).abs() < 1e-6);
+        assert!((swatch::mesostructure::stats::rms_slope(&tilted) - 0.3125f32.sqrt()).abs() < 1e-5);
+        assert!(angle_deg(mean_normal(&tilted), n) < 1e-3);
+        assert!((angle_deg(n, Vec3::Z) - 0.3125f32.sqrt().atan().to_degrees()).abs() < 1e-3);
+        let h = SlopeHistogram::of(&tilted);
+        // sx 0.5 -> column 12, sy -0.25 -> row 6 of 16 over [-1, 1].
+        assert!((h.p[6 * 16 + 12] - 1.0).abs() < 1e-12);
+        assert_eq!(h.tv_distance(&h), 0.0);
+        assert!((h.tv_distance(&SlopeHistogram::of(&flat)) - 1.0).abs() < 1e-12, "disjoint histograms");
+        // Half and half: TV 0.5 from either pure one.
+        let mixed: Vec<Vec3> = (0..100).map(|i| if i % 2 == 0 { n } else { Vec3::Z }).collect();
+        assert!((slope_tv_distance(&mixed, &flat) - 0.5).abs() < 1e-9);
+        // Edge statistic: a smooth field of normals has no heavy tail of neighbour jumps; a
+        // patchwork of 16 px blocks copied from it at unrelated offsets does.
+        let field = |x: i64, y: i64| Vec3::new((x as f32 * 0.2).sin() * 0.3, (y as f32 * 0.15).cos() * 0.3, 1.0).normalize();
+        let smooth: Vec<Vec3> = (0..64 * 64).map(|i| field(i % 64, i / 64)).collect();
+        let patchwork: Vec<Vec3> = (0..64 * 64)
+            .map(|i| {
+                let (x, y) = (i % 64, i / 64);
+                let b = (x / 16) * 4 + y / 16;
+                field(x + 11 * b, y + 7 * b)
+            })
+            .collect();
+        let (e0, e1) = (swatch::mesostructure::stats::edge_statistic(64, 64, &smooth), swatch::mesostructure::stats::edge_statistic(64, 64, &patchwork));
+        eprintln!("edge statistic: smooth {e0:.2}, patchwork {e1:.2}");
+        assert!(e1 > 2.0 * e0, "edge statistic smooth {e0}, seamed {e1}");
     }
 
     #[test]
@@ -548,7 +637,7 @@ mod synthesis {
         let integ = integrator();
         let ex = exemplar("leather_pebble");
         let (w, h) = (128, 128);
-        let (tn, to) = ex.window(400, 300, w, h);
+        let (tn, to) = ex.window(300, 300, w, h).unwrap();
         let tile = photo(&integ, &tn, &to, w, h);
         let m = synthesize(&tile, &BRDF, &integ, &ex, &SynthesisSettings::default()).unwrap();
         check_finite(&m);
@@ -563,15 +652,32 @@ mod synthesis {
         }
         let shuffled: Vec<Vec3> = order.iter().map(|&i| m.tile_normals[i]).collect();
         let shuffled_occ: Vec<f32> = order.iter().map(|&i| m.tile_occlusion[i]).collect();
-        let rerender = render_flat(&integ, &BRDF, w, h, &m.tile_normals, &m.tile_occlusion).unwrap();
-        let random = render_flat(&integ, &BRDF, w, h, &shuffled, &shuffled_occ).unwrap();
-        let truth_render = render_flat(&integ, &BRDF, w, h, &tn, &to).unwrap();
+        let table = ShadingTable::for_normals(&integ, BRDF.roughness, &ex.normals);
+        let rerender = table.render(&BRDF, w, h, &m.tile_normals, &m.tile_occlusion).unwrap();
+        let random = table.render(&BRDF, w, h, &shuffled, &shuffled_occ).unwrap();
+        let truth_render = table.render(&BRDF, w, h, &tn, &to).unwrap();
         let e = rel_rms_log(&rerender, &tile);
         let e_random = rel_rms_log(&random, &tile);
         let e_noise = rel_rms_log(&truth_render, &tile);
         let rms_truth = rms_slope(&tn);
         let rms_synth = rms_slope(&m.tile_normals);
         let tv = slope_histogram_distance(&tn, &m.tile_normals);
+        let tilt_tile = angle_deg(mean_normal(&m.tile_normals), mean_normal(&tn));
+        let tilt_texture = angle_deg(mean_normal(&m.large.normals), Vec3::Z);
+        eprintln!(
+            "mean normal: tile {tilt_tile:.2} deg from the truth's, texture {tilt_texture:.2} deg from +z; resampled by {:.3}; \
+             texture-vs-tile slope TV {:.3}; edges tile {:.2} texture {:.2} exemplar {:.2}",
+            q.scale.factor, q.texture_tv_distance, q.edges.tile, q.edges.texture, q.edges.exemplar
+        );
+        // Copied tangent-space normals of a flat source: no tilt (the sphere crop tilted them by
+        // the highlight's angle), and the tileable texture's mean slope is 0 by construction.
+        assert!(tilt_tile < 2.0, "tile mean normal {tilt_tile} deg off");
+        assert!(tilt_texture < 0.5, "texture mean normal {tilt_texture} deg off +z");
+        // The photo is the exemplar at 1:1: the measured scale says so.
+        assert!((q.scale.factor - 1.0).abs() < 0.15, "resampled by {}", q.scale.factor);
+        assert!(f64::from(q.texture_tv_distance) < 0.15, "texture vs tile TV {}", q.texture_tv_distance);
+        // No seams: the edge statistic of the tile and the texture is the exemplar's, within 25 %.
+        assert!(q.edges.tile < 1.25 * q.edges.exemplar && q.edges.texture < 1.25 * q.edges.exemplar, "{:?}", q.edges);
         eprintln!(
             "re-render error {e:.3} (reported {:.3}), flat {:.3}, shuffled normals {e_random:.3}, truth + noise {e_noise:.3}; \
              match error {:.3}; RMS slope truth {rms_truth:.3} synth {rms_synth:.3}; slope histogram TV {tv:.3}; \
@@ -596,7 +702,7 @@ mod synthesis {
         let fine = exemplar("fine_grain");
         assert_eq!(Neighbourhood::Auto.side(6.57), 3);
         let (w, h) = (96, 96);
-        let (tn, to) = fine.window(100, 50, w, h);
+        let (tn, to) = fine.window(100, 50, w, h).unwrap();
         let tile = photo(&integ, &tn, &to, w, h);
         let settings = SynthesisSettings { large_size: 64, ..SynthesisSettings::default() };
         let good = synthesize(&tile, &BRDF, &integ, &fine, &settings).unwrap();
@@ -624,7 +730,7 @@ mod synthesis {
         let integ = integrator();
         let ex = exemplar("leather_pebble");
         let (w, h) = (24, 24);
-        let (tn, to) = ex.window(200, 20, w, h);
+        let (tn, to) = ex.window(200, 20, w, h).unwrap();
         let tile = photo(&integ, &tn, &to, w, h);
         for nb in [Neighbourhood::Px3, Neighbourhood::Px15] {
             let base = SynthesisSettings { neighbourhood: nb, source_size: 96, large_size: 48, ..SynthesisSettings::default() };
@@ -689,7 +795,7 @@ mod synthesis {
         // A 128x128 crop of a leather map stands in for a synthesised master tile (it does not tile).
         let ex = exemplar("leather_pebble");
         let (mw, mh) = (128, 128);
-        let (tn, to) = ex.window(37, 101, mw, mh);
+        let (tn, to) = ex.window(37, 101, mw, mh).unwrap();
         let (msx, mix, msy, miy) = seam_stats(&tn, mw, mh);
         let t = synthesize_tileable(mw, mh, &tn, &to, &TilingSettings::default()).unwrap();
         let n = t.size;
@@ -717,10 +823,23 @@ mod synthesis {
         assert!(top < 0.5, "one copy offset covers {top} of the texture");
         assert!(big >= 8, "only {big} coherent pieces");
         assert!((rms_slope(&t.normals) / rms_slope(&tn) - 1.0).abs() < 0.1);
-        for (p, &(cx, cy)) in t.source.iter().enumerate() {
-            let k = cy as usize * mw + cx as usize;
-            assert_eq!(t.normals[p], tn[k]);
-            assert_eq!(t.occlusion[p], to[k]);
+        // Output pixels stay close to the master pixels they were matched to (blending at seams
+        // and the removed mean slope move them: measured 3.0 deg on average), mean slope 0.
+        let off: f32 = t.source.iter().enumerate().map(|(p, &(cx, cy))| angle_deg(t.normals[p], tn[cy as usize * mw + cx as usize])).sum::<f32>() / (n * n) as f32;
+        assert!(off < 5.0, "mean angle from the matched master pixel {off} deg");
+        assert!(angle_deg(mean_normal(&t.normals), Vec3::Z) < 0.5);
+        // Without blending: a plain copy, up to one slope shift for the whole texture.
+        let copy = synthesize_tileable(mw, mh, &tn, &to, &TilingSettings { blend: false, ..TilingSettings::default() }).unwrap();
+        let shift = |p: usize| {
+            let (cx, cy) = copy.source[p];
+            let (a, b) = (slope(copy.normals[p]), slope(tn[cy as usize * mw + cx as usize]));
+            (a.0 - b.0, a.1 - b.1)
+        };
+        let s0 = shift(0);
+        for (p, &(cx, cy)) in copy.source.iter().enumerate() {
+            let s = shift(p);
+            assert!((s.0 - s0.0).abs() < 1e-3 && (s.1 - s0.1).abs() < 1e-3, "pixel {p}: slope shift {s:?} vs {s0:?}");
+            assert_eq!(copy.occlusion[p], to[cy as usize * mw + cx as usize]);
         }
         // Bad input is an error.
         assert!(synthesize_tileable(mw, mh, &tn[1..], &to, &TilingSettings::default()).is_err());
@@ -732,7 +851,7 @@ mod synthesis {
         let integ = integrator();
         let ex = exemplar("leather_grain");
         let (w, h) = (56, 40); // not square, so a swapped axis would show
-        let (tn, to) = ex.window(0, 0, w, h);
+        let (tn, to) = ex.window(0, 0, w, h).unwrap();
         let tile = photo(&integ, &tn, &to, w, h);
         let settings = SynthesisSettings { source_size: 128, large_size: 96, ..SynthesisSettings::default() };
         let m = synthesize(&tile, &BRDF, &integ, &ex, &settings).unwrap();
@@ -751,6 +870,15 @@ mod synthesis {
                 assert!((decoded - n[k]).abs() <= 1.0 / 255.0 + 1e-6, "png {:?} vs {n}", p.0);
             }
         }
+        // The master tile's own maps, registered to the photo crop.
+        let master = swatch::io::read_radiance(&dir.join("master_normal.exr")).unwrap();
+        assert_eq!((master.width, master.height), (w, h));
+        for (p, n) in master.pixels.iter().zip(&m.tile_normals) {
+            assert!((Vec3::from(*p) - *n).length() < 1e-6);
+        }
+        let mocc = swatch::io::read_radiance(&dir.join("master_specular_occlusion.exr")).unwrap();
+        assert!(mocc.pixels.iter().zip(&m.tile_occlusion).all(|(p, o)| (p[0] - o).abs() < 1e-6));
+        assert_eq!(image::open(dir.join("master_normal.png")).unwrap().to_rgb8().dimensions(), (w as u32, h as u32));
         let occ = swatch::io::read_radiance(&dir.join("specular_occlusion.exr")).unwrap();
         for (p, o) in occ.pixels.iter().zip(&m.large.occlusion) {
             assert!(p.iter().all(|v| (v - o).abs() < 1e-6), "{p:?} vs {o}");

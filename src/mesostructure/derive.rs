@@ -276,6 +276,12 @@ pub fn derive_occlusion(
 /// photographed master tile and to the rendered source tile, their ratio compares texture
 /// scales; the absolute value is about the wavelength for a sinusoid.
 pub fn image_scale_px(width: usize, height: usize, values: &[f32]) -> Result<f32> {
+    band_limited_scale_px(width, height, values, f64::INFINITY)
+}
+
+/// [`image_scale_px`] counting only frequencies up to `cutoff` cycles per pixel (radially):
+/// white noise above it (a photo's shot noise) no longer pulls the scale down.
+pub fn band_limited_scale_px(width: usize, height: usize, values: &[f32], cutoff: f64) -> Result<f32> {
     check_grid(width, height, values.len(), "image_scale_px")?;
     let mean = values.iter().map(|&v| f64::from(v)).sum::<f64>() / values.len() as f64;
     let hann = |i: usize, n: usize| 0.5 - 0.5 * (std::f64::consts::TAU * (i as f64 + 0.5) / n as f64).cos();
@@ -285,7 +291,19 @@ pub fn image_scale_px(width: usize, height: usize, values: &[f32]) -> Result<f32
         .map(|(i, &v)| (f64::from(v) - mean) * hann(i % width, width) * hann(i / width, height))
         .collect();
     let s = to_spectrum(&windowed, width, height);
-    let (power, weighted) = spectral_moments(width, height, |i| s[i].norm_sqr());
+    let (mut power, mut weighted) = (0.0f64, 0.0f64);
+    for r in 0..height {
+        let fy = omega(r, height) / std::f64::consts::TAU;
+        for c in 0..width {
+            let fx = omega(c, width) / std::f64::consts::TAU;
+            let f = (fx * fx + fy * fy).sqrt();
+            if f > 0.0 && f <= cutoff {
+                let e = s[r * width + c].norm_sqr();
+                power += e;
+                weighted += e * f;
+            }
+        }
+    }
     if !(weighted > 0.0 && weighted.is_finite()) {
         return Err(Error::Usage("image_scale_px: the image is uniform".into()));
     }

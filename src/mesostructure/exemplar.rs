@@ -36,32 +36,81 @@ pub struct MesoExemplar {
 }
 
 impl MesoExemplar {
-    /// Normal at column `x`, row `y`, wrapping periodically (the maps tile).
+    /// Normal at column `x`, row `y`, clamped to the map's edge: the library maps are not
+    /// periodic (their wrap-around difference is 1.8-5.4x the interior one), so no lookup
+    /// reads across an edge.
     pub fn normal_at(&self, x: i64, y: i64) -> Vec3 {
-        self.normals[self.wrap(x, y)]
+        self.normals[self.clamped(x, y)]
     }
 
-    /// Occlusion at column `x`, row `y`, wrapping periodically.
+    /// Occlusion at column `x`, row `y`, clamped to the map's edge.
     pub fn occlusion_at(&self, x: i64, y: i64) -> f32 {
-        self.occlusion[self.wrap(x, y)]
+        self.occlusion[self.clamped(x, y)]
     }
 
-    /// The texels `[x0, x0 + w) x [y0, y0 + h)`, wrapping periodically, as row-major normals
-    /// and occlusion (e.g. the maps of a flat, front-facing patch of this material).
-    pub fn window(&self, x0: i64, y0: i64, w: usize, h: usize) -> (Vec<Vec3>, Vec<f32>) {
+    /// The texels `[x0, x0 + w) x [y0, y0 + h)` as row-major normals and occlusion (e.g. the
+    /// maps of a flat, front-facing patch of this material); an error when the window is not
+    /// inside the map (it would cross the map's non-periodic edge).
+    pub fn window(&self, x0: i64, y0: i64, w: usize, h: usize) -> Result<(Vec<Vec3>, Vec<f32>)> {
+        let inside = x0 >= 0 && y0 >= 0 && x0 as usize + w <= self.width && y0 as usize + h <= self.height;
+        if !inside || w == 0 || h == 0 {
+            return Err(Error::Usage(format!(
+                "window [{x0}, {y0}, {w}, {h}] is not inside exemplar '{}' ({}x{}): the maps do not tile",
+                self.name, self.width, self.height
+            )));
+        }
         let (mut n, mut o) = (Vec::with_capacity(w * h), Vec::with_capacity(w * h));
-        for y in 0..h as i64 {
-            for x in 0..w as i64 {
-                n.push(self.normal_at(x0 + x, y0 + y));
-                o.push(self.occlusion_at(x0 + x, y0 + y));
+        for y in y0 as usize..y0 as usize + h {
+            let row = y * self.width;
+            n.extend_from_slice(&self.normals[row + x0 as usize..row + x0 as usize + w]);
+            o.extend_from_slice(&self.occlusion[row + x0 as usize..row + x0 as usize + w]);
+        }
+        Ok((n, o))
+    }
+
+    /// The exemplar resampled by `scale` (output pixels per exemplar texel; 1.3 makes features
+    /// 1.3x larger): `round(scale * width) x round(scale * height)` texels, each the bilinear
+    /// blend (clamped at the edges, never wrapping) of the texels around
+    /// `((col + 0.5) / scale - 0.5, (row + 0.5) / scale - 0.5)`, normals renormalised. Slopes
+    /// are kept (the height field scales with the map).
+    pub fn resampled(&self, scale: f32) -> Result<MesoExemplar> {
+        if !(scale.is_finite() && scale > 0.0) {
+            return Err(Error::Usage(format!("exemplar '{}' cannot be resampled by {scale}", self.name)));
+        }
+        let (w, h) = ((self.width as f32 * scale).round() as usize, (self.height as f32 * scale).round() as usize);
+        if w < 4 || h < 4 {
+            return Err(Error::Usage(format!(
+                "exemplar '{}' resampled by {scale} would be {w}x{h}: too small",
+                self.name
+            )));
+        }
+        let coord = |i: usize, n: usize| -> (usize, usize, f32) {
+            let t = ((i as f32 + 0.5) / scale - 0.5).clamp(0.0, (n - 1) as f32);
+            let i0 = (t.floor() as usize).min(n.saturating_sub(2));
+            (i0, (i0 + 1).min(n - 1), t - i0 as f32)
+        };
+        let cols: Vec<_> = (0..w).map(|c| coord(c, self.width)).collect();
+        let mut normals = Vec::with_capacity(w * h);
+        let mut occlusion = Vec::with_capacity(w * h);
+        for r in 0..h {
+            let (r0, r1, fy) = coord(r, self.height);
+            for &(c0, c1, fx) in &cols {
+                let idx = |rr: usize, cc: usize| rr * self.width + cc;
+                let (a, b, c, d) = (idx(r0, c0), idx(r0, c1), idx(r1, c0), idx(r1, c1));
+                let wts = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy];
+                let n = self.normals[a] * wts[0] + self.normals[b] * wts[1] + self.normals[c] * wts[2] + self.normals[d] * wts[3];
+                normals.push(n.normalize_or(Vec3::Z));
+                occlusion.push(
+                    self.occlusion[a] * wts[0] + self.occlusion[b] * wts[1] + self.occlusion[c] * wts[2] + self.occlusion[d] * wts[3],
+                );
             }
         }
-        (n, o)
+        Ok(MesoExemplar { name: self.name.clone(), width: w, height: h, normals, occlusion })
     }
 
-    fn wrap(&self, x: i64, y: i64) -> usize {
-        let c = x.rem_euclid(self.width as i64) as usize;
-        let r = y.rem_euclid(self.height as i64) as usize;
+    fn clamped(&self, x: i64, y: i64) -> usize {
+        let c = x.clamp(0, self.width as i64 - 1) as usize;
+        let r = y.clamp(0, self.height as i64 - 1) as usize;
         r * self.width + c
     }
 }

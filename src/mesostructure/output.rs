@@ -10,6 +10,11 @@
 //!   replicated in R, G and B (so any EXR viewer shows it as grey, and `read_radiance` reads it).
 //! - `mesostructure_preview.png`: a sphere rendered with the BRDF plus the texture tiled over
 //!   it (1:1 pixels, planar projection), sRGB, exposure putting the 99th percentile at 0.8.
+//!
+//! and, to check the result against the photo, the master tile's own maps, registered pixel for
+//! pixel to the `[mesostructure] master_tile` crop of the photo (same convention and encoding):
+//! `master_normal.exr`, `master_normal.png` and `master_specular_occlusion.exr`. Their re-render
+//! error against the photo is `mesostructure.quality.rerender_error` in material.json.
 
 use std::path::Path;
 
@@ -84,33 +89,41 @@ fn write_rgb8(path: &Path, width: usize, height: usize, bytes: &[u8]) -> Result<
     std::io::Write::flush(&mut out).map_err(|e| Error::io(path, "writing", e))
 }
 
-/// Writes `normal.exr`, `normal.png`, `specular_occlusion.exr` and `mesostructure_preview.png`
-/// of `m`'s tileable texture into `dir` (which must exist: the caller's staging folder).
-pub fn write_mesostructure(dir: &Path, m: &Mesostructure, brdf: &Brdf, integrator: &Integrator) -> Result<()> {
-    if !dir.is_dir() {
-        return Err(Error::invalid(dir, "the mesostructure output folder does not exist"));
-    }
-    let t = &m.large;
-    let n = t.size;
-    if t.normals.len() != n * n || t.occlusion.len() != n * n || n == 0 {
-        return Err(Error::Usage(format!("mesostructure texture of side {n} holds {} normals", t.normals.len())));
+/// Writes a normal map as `<stem>.exr` (float32 RGB = xyz) and `<stem>.png` (8-bit) and its
+/// specular occlusion as `<occlusion_stem>.exr` into `dir`.
+fn write_maps(dir: &Path, stem: &str, occlusion_stem: &str, w: usize, h: usize, normals: &[Vec3], occlusion: &[f32]) -> Result<()> {
+    if normals.len() != w * h || occlusion.len() != w * h || w == 0 || h == 0 {
+        return Err(Error::Usage(format!("mesostructure map {stem} of {w}x{h} holds {} normals", normals.len())));
     }
     // Unit, finite, never NaN (a degenerate normal becomes +z).
-    let normals: Vec<Vec3> = t.normals.iter().map(|v| v.normalize_or(Vec3::Z)).collect();
-    let normal_img = RgbImage::from_pixels(n, n, normals.iter().map(|v| v.to_array()).collect());
-    write_exr(&dir.join("normal.exr"), &normal_img)?;
+    let normals: Vec<Vec3> = normals.iter().map(|v| if v.is_finite() { v.normalize_or(Vec3::Z) } else { Vec3::Z }).collect();
+    let normal_img = RgbImage::from_pixels(w, h, normals.iter().map(|v| v.to_array()).collect());
+    write_exr(&dir.join(format!("{stem}.exr")), &normal_img)?;
     let bytes: Vec<u8> = normals
         .iter()
         .flat_map(|v| v.to_array())
         .map(|c| ((c.clamp(-1.0, 1.0) + 1.0) * 0.5 * 255.0).round() as u8)
         .collect();
-    write_rgb8(&dir.join("normal.png"), n, n, &bytes)?;
+    write_rgb8(&dir.join(format!("{stem}.png")), w, h, &bytes)?;
     let occ = RgbImage::from_pixels(
-        n,
-        n,
-        t.occlusion.iter().map(|&o| [if o.is_finite() { o.clamp(0.0, 1.0) } else { 1.0 }; 3]).collect(),
+        w,
+        h,
+        occlusion.iter().map(|&o| [if o.is_finite() { o.clamp(0.0, 1.0) } else { 1.0 }; 3]).collect(),
     );
-    write_exr(&dir.join("specular_occlusion.exr"), &occ)?;
+    write_exr(&dir.join(format!("{occlusion_stem}.exr")), &occ)
+}
+
+/// Writes `normal.exr`, `normal.png`, `specular_occlusion.exr` and `mesostructure_preview.png`
+/// of `m`'s tileable texture, and `master_normal.exr`, `master_normal.png` and
+/// `master_specular_occlusion.exr` of its master tile, into `dir` (which must exist: the
+/// caller's staging folder).
+pub fn write_mesostructure(dir: &Path, m: &Mesostructure, brdf: &Brdf, integrator: &Integrator) -> Result<()> {
+    if !dir.is_dir() {
+        return Err(Error::invalid(dir, "the mesostructure output folder does not exist"));
+    }
+    let t = &m.large;
+    write_maps(dir, "normal", "specular_occlusion", t.size, t.size, &t.normals, &t.occlusion)?;
+    write_maps(dir, "master_normal", "master_specular_occlusion", m.tile_width, m.tile_height, &m.tile_normals, &m.tile_occlusion)?;
     let (sphere, mask) = render_textured_sphere(integrator, brdf, t, PREVIEW_SIZE);
     let exposure = crate::package::preview_exposure(&sphere, &mask);
     write_png_srgb(&dir.join("mesostructure_preview.png"), &sphere, exposure)

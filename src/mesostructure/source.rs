@@ -1,7 +1,11 @@
-//! The source tile of mesostructure synthesis (paper section 4, Fig. 7b): a sphere rendered with
-//! the estimated BRDF under the probe, its normals perturbed by an exemplar's tangent-space
-//! normal map and its specular albedo scaled by the exemplar's occlusion, cropped around the
-//! dominant highlight. Every source pixel keeps the normals and occlusion that shaded it.
+//! The source tile of mesostructure synthesis (paper section 4, Fig. 7b) and the shading that
+//! renders it: the exemplar's normal map rendered with the estimated BRDF under the probe, its
+//! specular albedo scaled by the exemplar's occlusion, every source pixel keeping the
+//! tangent-space normal and occlusion that shaded it. The master tile is flat and front-facing,
+//! so the source is rendered the same way (base normal +z, where tangent space is the camera
+//! frame): the paper's sphere crop around the highlight would tilt every copied normal by the
+//! highlight's 6-20 degrees off the view axis. [`locate_highlight`] still finds where a sphere
+//! shows the dominant highlight, to warn when a front-facing tile cannot show it.
 //!
 //! **Tangent-space convention** (used by every map in this module and written to `normal.exr`):
 //! a tangent-space normal `t = (tx, ty, tz)` has +x towards increasing image column (right),
@@ -10,8 +14,6 @@
 //! frame of [`tangent_frame`]: `T = normalize(X - (X . N) N)` with `X = +x` of the camera,
 //! `B = N x T`, `world = tx T + ty B + tz N`. On a front-facing patch (`N = +z`) this is the
 //! identity: tangent space is the camera frame (+x right, +y up, +z towards the viewer).
-//! The exemplar is projected 1:1 in pixels: sphere image pixel `(col, row)` takes exemplar
-//! texel `(col, row)`, wrapping.
 
 use glam::Vec3;
 use rayon::prelude::*;
@@ -20,7 +22,7 @@ use super::exemplar::MesoExemplar;
 use crate::brdf::Brdf;
 use crate::error::{Error, Result};
 use crate::image::{luminance, RgbImage};
-use crate::render::integrator::SpecularPlan;
+use crate::render::integrator::{ShadingBasis, SpecularPlan};
 use crate::render::{AnalysisSphere, Integrator};
 
 /// Smallest `N.z` of the sphere's base normal anywhere in the source crop: keeps the crop away
@@ -58,25 +60,111 @@ pub fn shade(plan: &SpecularPlan<'_>, integrator: &Integrator, brdf: &Brdf, n: V
     })
 }
 
-/// The rendered source tile with everything that shaded each pixel (row-major, `size x size`).
+/// Shading of a front-facing patch tabulated over the normal: the [`ShadingBasis`] (diffuse
+/// convolution and the two specular parts, which depend on the normal and m only) on a regular
+/// grid of `(n.x, n.y)` (camera frame, unit normal, z >= 0) over `[-extent, extent]^2`, spaced
+/// at most m / 4, bilinear in between. Any rho_d, rho_s and occlusion then shade in a few
+/// nanoseconds; normals outside the grid are clamped onto its edge.
+#[derive(Clone, Debug)]
+pub struct ShadingTable {
+    /// Grid points per axis.
+    pub size: usize,
+    /// Half-width of the grid in n.x and n.y.
+    pub extent: f32,
+    basis: Vec<ShadingBasis>,
+}
+
+/// Most grid points per axis of a [`ShadingTable`] (caps the cost at very small m).
+pub const TABLE_MAX_SIZE: usize = 192;
+
+impl ShadingTable {
+    /// Tabulates `integrator` at roughness `m` for normals with `|n.x|, |n.y| <= extent`
+    /// (clamped to [0.05, 0.99]).
+    pub fn new(integrator: &Integrator, m: f32, extent: f32) -> Self {
+        let extent = if extent.is_finite() { extent.clamp(0.05, 0.99) } else { 0.99 };
+        let step = (m.max(1e-3) / 4.0).max(1e-4);
+        let size = ((2.0 * extent / step).ceil() as usize + 1).clamp(17, TABLE_MAX_SIZE);
+        let plan = integrator.specular_plan(m);
+        let basis = (0..size * size)
+            .into_par_iter()
+            .map(|k| {
+                let n = Self::grid_normal(k % size, k / size, size, extent);
+                plan.shade(n)
+            })
+            .collect();
+        Self { size, extent, basis }
+    }
+
+    /// Tabulates for the normals of `normals` (extent = their largest |n.x|, |n.y| plus a margin).
+    pub fn for_normals<'a>(integrator: &Integrator, m: f32, normals: impl IntoIterator<Item = &'a Vec3>) -> Self {
+        let e = normals.into_iter().fold(0.0f32, |e, n| e.max(n.x.abs()).max(n.y.abs()));
+        Self::new(integrator, m, e + 0.02)
+    }
+
+    fn grid_normal(i: usize, j: usize, size: usize, extent: f32) -> Vec3 {
+        let at = |i: usize| -extent + 2.0 * extent * i as f32 / (size - 1) as f32;
+        let (x, y) = (at(i), at(j));
+        let r2 = x * x + y * y;
+        if r2 < 0.9999 {
+            Vec3::new(x, y, (1.0 - r2).sqrt())
+        } else {
+            Vec3::new(x, y, 0.01).normalize()
+        }
+    }
+
+    /// Bilinearly interpolated shading basis of unit normal `n`.
+    pub fn basis(&self, n: Vec3) -> ShadingBasis {
+        let f = |v: f32| ((v + self.extent) / (2.0 * self.extent) * (self.size - 1) as f32).clamp(0.0, (self.size - 1) as f32);
+        let (u, v) = (f(n.x), f(n.y));
+        let (i0, j0) = ((u.floor() as usize).min(self.size - 2), (v.floor() as usize).min(self.size - 2));
+        let (fu, fv) = (u - i0 as f32, v - j0 as f32);
+        let at = |i: usize, j: usize| &self.basis[j * self.size + i];
+        let (a, b, c, d) = (at(i0, j0), at(i0 + 1, j0), at(i0, j0 + 1), at(i0 + 1, j0 + 1));
+        let mix = |pa: [f32; 3], pb: [f32; 3], pc: [f32; 3], pd: [f32; 3]| {
+            std::array::from_fn(|k| {
+                (pa[k] * (1.0 - fu) + pb[k] * fu) * (1.0 - fv) + (pc[k] * (1.0 - fu) + pd[k] * fu) * fv
+            })
+        };
+        ShadingBasis {
+            cd: mix(a.cd, b.cd, c.cd, d.cd),
+            cs_a: mix(a.cs_a, b.cs_a, c.cs_a, d.cs_a),
+            cs_b: mix(a.cs_b, b.cs_b, c.cs_b, d.cs_b),
+        }
+    }
+
+    /// Radiance (linear RGB, probe units) of front-facing normal `n` with `brdf`, rho_s scaled
+    /// by occlusion `occ` (as [`shade`]); finite and >= 0.
+    pub fn shade(&self, brdf: &Brdf, n: Vec3, occ: f32) -> [f32; 3] {
+        let v = self.basis(n).radiance(brdf.diffuse_albedo, brdf.specular_albedo * occ.clamp(0.0, 1.0));
+        v.map(|x| if x.is_finite() { x.max(0.0) } else { 0.0 })
+    }
+
+    /// A flat front-facing patch with tangent-space (= camera-frame) `normals` and `occlusion`.
+    pub fn render(&self, brdf: &Brdf, width: usize, height: usize, normals: &[Vec3], occlusion: &[f32]) -> Result<RgbImage> {
+        if width * height != normals.len() || normals.len() != occlusion.len() || normals.is_empty() {
+            return Err(Error::Usage(format!(
+                "ShadingTable::render: {} normals and {} occlusion values for {width}x{height}",
+                normals.len(),
+                occlusion.len()
+            )));
+        }
+        let px = normals.par_iter().zip(occlusion.par_iter()).map(|(&n, &o)| self.shade(brdf, n.normalize_or(Vec3::Z), o)).collect();
+        Ok(RgbImage::from_pixels(width, height, px))
+    }
+}
+
+/// The source tile: a window of the (resampled) exemplar rendered as a flat, front-facing patch
+/// like the master tile, so its tangent-space normals are the normals that shaded it.
 #[derive(Clone, Debug)]
 pub struct SourceTile {
-    /// Rendered radiance, linear RGB in the probe's units.
+    /// Rendered radiance, linear RGB in the probe's units, `size x size`.
     pub appearance: RgbImage,
-    /// Camera-frame (world) normal that shaded each pixel (exemplar normal on the sphere).
-    pub world_normals: Vec<Vec3>,
     /// The exemplar's tangent-space normal at each pixel (module convention).
-    pub tangent_normals: Vec<Vec3>,
-    /// Specular occlusion (rho_s scale, [0, 1]) used at each pixel.
+    pub normals: Vec<Vec3>,
+    /// Specular occlusion (rho_s scale, [0, 1]) at each pixel.
     pub occlusion: Vec<f32>,
-    /// Sphere radius in pixels.
-    pub sphere_radius_px: f32,
-    /// Top-left `(col, row)` of the crop in the sphere image (whose centre is `(r, r)`).
+    /// Top-left `(col, row)` of the window in the exemplar it was cut from.
     pub origin: (usize, usize),
-    /// Meso-free sphere normal at the dominant highlight (camera frame).
-    pub highlight_normal: Vec3,
-    /// Angle between `highlight_normal` and +z, degrees.
-    pub highlight_tilt_deg: f32,
 }
 
 impl SourceTile {
@@ -86,13 +174,20 @@ impl SourceTile {
     }
 }
 
-/// Camera-frame normal of the meso-free sphere of radius `r` px at image pixel centre
-/// `(col + 0.5, row + 0.5)`, or `None` off the disc.
-fn sphere_normal(col: usize, row: usize, r: f32) -> Option<Vec3> {
-    let x = (col as f32 + 0.5 - r) / r;
-    let y = -(row as f32 + 0.5 - r) / r;
-    let z2 = 1.0 - x * x - y * y;
-    (z2 > 0.0).then(|| Vec3::new(x, y, z2.sqrt()))
+/// Renders the source tile: the centred `size x size` window of `exemplar` (at most the
+/// exemplar's shorter side; never wrapping round its edges) as a flat front-facing patch.
+pub fn render_flat_source(table: &ShadingTable, brdf: &Brdf, exemplar: &MesoExemplar, size: usize) -> Result<SourceTile> {
+    let size = size.min(exemplar.width).min(exemplar.height);
+    if size < 4 {
+        return Err(Error::Usage(format!(
+            "mesostructure source tile of {size} px is too small (at least 4; exemplar '{}' is {}x{})",
+            exemplar.name, exemplar.width, exemplar.height
+        )));
+    }
+    let (x0, y0) = ((exemplar.width - size) / 2, (exemplar.height - size) / 2);
+    let (normals, occlusion) = exemplar.window(x0 as i64, y0 as i64, size, size)?;
+    let appearance = table.render(brdf, size, size, &normals, &occlusion)?;
+    Ok(SourceTile { appearance, normals, occlusion, origin: (x0, y0) })
 }
 
 /// Meso-free sphere normal of the dominant highlight: the maximum over a coarse sphere
@@ -120,76 +215,6 @@ pub fn locate_highlight(integrator: &Integrator, brdf: &Brdf) -> Result<Vec3> {
     }
 }
 
-/// Renders the `size x size` source tile: a sphere of radius `radius_px` pixels with the
-/// exemplar's mesostructure, cropped around the dominant highlight (moved towards the sphere
-/// centre just enough that every crop pixel has base `N.z >= MIN_BASE_NZ`).
-pub fn render_source_tile(
-    integrator: &Integrator,
-    brdf: &Brdf,
-    exemplar: &MesoExemplar,
-    size: usize,
-    radius_px: f32,
-) -> Result<SourceTile> {
-    if size < 4 {
-        return Err(Error::Usage(format!("mesostructure source tile of {size} px is too small (at least 4)")));
-    }
-    if !(radius_px.is_finite() && radius_px > 0.0) {
-        return Err(Error::Usage(format!("source sphere radius must be positive, got {radius_px}")));
-    }
-    let half = size as f32 / 2.0;
-    // A square of half-side `half` centred at offset c (pixels from the sphere centre) stays
-    // where N.z >= MIN_BASE_NZ iff its far corner is within rho = r sqrt(1 - MIN_BASE_NZ^2).
-    let rho = radius_px * (1.0 - MIN_BASE_NZ * MIN_BASE_NZ).sqrt();
-    if half * std::f32::consts::SQRT_2 >= rho {
-        return Err(Error::Usage(format!(
-            "source tile of {size} px does not fit on a sphere of radius {radius_px} px"
-        )));
-    }
-    let highlight = locate_highlight(integrator, brdf)?;
-    let mut c = glam::Vec2::new(highlight.x, -highlight.y) * radius_px; // image offset (x right, y down)
-    let far = |c: glam::Vec2| (glam::Vec2::new(c.x.abs(), c.y.abs()) + glam::Vec2::splat(half)).length();
-    if far(c) > rho {
-        // Bisect the scale of c so the far corner sits on the allowed circle.
-        let (mut lo, mut hi) = (0.0f32, 1.0f32);
-        for _ in 0..40 {
-            let mid = 0.5 * (lo + hi);
-            if far(c * mid) <= rho { lo = mid } else { hi = mid }
-        }
-        c *= lo;
-    }
-    let centre = radius_px + c;
-    let x0 = (centre.x - half).round().max(0.0) as usize;
-    let y0 = (centre.y - half).round().max(0.0) as usize;
-    let plan = integrator.specular_plan(brdf.roughness);
-    // Per pixel: radiance, world normal, tangent normal, occlusion.
-    type Shaded = ([f32; 3], Vec3, Vec3, f32);
-    let rows: Vec<Vec<Shaded>> = (0..size)
-        .into_par_iter()
-        .map(|j| {
-            (0..size)
-                .map(|i| {
-                    let (col, row) = (x0 + i, y0 + j);
-                    let base = sphere_normal(col, row, radius_px).unwrap_or(Vec3::Z);
-                    let t = exemplar.normal_at(col as i64, row as i64);
-                    let occ = exemplar.occlusion_at(col as i64, row as i64);
-                    let w = to_world(t, base);
-                    (shade(&plan, integrator, brdf, w, occ), w, t, occ)
-                })
-                .collect()
-        })
-        .collect();
-    let flat: Vec<_> = rows.into_iter().flatten().collect();
-    Ok(SourceTile {
-        appearance: RgbImage::from_pixels(size, size, flat.iter().map(|p| p.0).collect()),
-        world_normals: flat.iter().map(|p| p.1).collect(),
-        tangent_normals: flat.iter().map(|p| p.2).collect(),
-        occlusion: flat.iter().map(|p| p.3).collect(),
-        sphere_radius_px: radius_px,
-        origin: (x0, y0),
-        highlight_normal: highlight,
-        highlight_tilt_deg: highlight.z.clamp(-1.0, 1.0).acos().to_degrees(),
-    })
-}
 
 /// Renders a front-facing flat patch (base normal +z) whose tangent-space normals are
 /// `normals` (then equal to the camera-frame normals) and occlusion `occlusion`, row-major

@@ -40,9 +40,10 @@ use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use kiddo::SquaredEuclidean;
 use rayon::prelude::*;
 
-use super::derive::{feature_scale_px, image_scale_px};
+use super::derive::{band_limited_scale_px, feature_scale_px, image_scale_px};
 use super::exemplar::MesoExemplar;
-use super::source::{render_flat, render_source_tile, SourceTile};
+use super::source::{locate_highlight, render_flat, render_flat_source, ShadingTable, SourceTile};
+use super::stats::{edge_statistic, slope_tv_distance};
 use super::tiling::{synthesize_tileable, TileableTexture, TilingSettings};
 use crate::brdf::Brdf;
 use crate::cv;
@@ -112,10 +113,13 @@ pub struct SynthesisSettings {
     pub neighbourhood: Neighbourhood,
     /// Search method.
     pub search: Search,
-    /// Side of the square source tile, pixels (the paper's crop around the highlight).
+    /// Side of the square source tile, pixels: a centred window of the resampled exemplar
+    /// rendered flat (at most the exemplar's shorter side).
     pub source_size: usize,
-    /// Radius of the source sphere in pixels; 0 picks `3 * source_size` (crop tilt <= 14 deg).
-    pub sphere_radius_px: f32,
+    /// Resample the exemplar to the master tile's measured feature scale ([`estimate_scale`]).
+    pub resample: bool,
+    /// Blend overlapping copied pieces ([`vote`]) in the master tile and the tileable texture.
+    pub blend: bool,
     /// Weight of the causal normals relative to the appearance (1 = equal spread).
     pub normal_weight: f32,
     /// Nearest PCA neighbours evaluated per pixel by [`Search::PatchMatch`]; 0 picks 16 for
@@ -134,7 +138,8 @@ impl Default for SynthesisSettings {
             neighbourhood: Neighbourhood::Auto,
             search: Search::PatchMatch,
             source_size: 256,
-            sphere_radius_px: 0.0,
+            resample: true,
+            blend: true,
             normal_weight: 1.0,
             candidates: 0,
             large_size: 256,
@@ -157,14 +162,33 @@ pub struct SynthesisQuality {
     pub flat_baseline_error: f32,
     /// Texture scale of the master tile ([`image_scale_px`] of compressed luminance), pixels.
     pub photo_scale_px: f32,
-    /// Texture scale of the rendered source tile, pixels.
+    /// Texture scale of the rendered source tile (the resampled exemplar), pixels.
     pub source_scale_px: f32,
-    /// `photo_scale_px / source_scale_px`: about 1 when the exemplar's scale fits.
+    /// `photo_scale_px / source_scale_px`: about 1 once the exemplar is resampled to fit.
     pub scale_ratio: f32,
-    /// Feature scale of the exemplar's normal map, pixels.
+    /// The scale measurement and the resampling it chose.
+    pub scale: ScaleEstimate,
+    /// Feature scale of the exemplar's normal map after resampling, pixels.
     pub exemplar_scale_px: f32,
     /// Angle of the dominant highlight's sphere normal from the view direction, degrees.
     pub highlight_tilt_deg: f32,
+    /// Total-variation distance between the 2-D slope histograms of the tileable texture and
+    /// of the master tile ([`super::stats::SlopeHistogram`]): 0 = the same slopes.
+    pub texture_tv_distance: f32,
+    /// Seams between copied pieces ([`edge_statistic`]).
+    pub edges: EdgeStatistics,
+}
+
+/// [`edge_statistic`] (99th percentile of neighbour normal differences over their mean) of the
+/// master tile, the tileable texture and the source window of the exemplar they copy from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EdgeStatistics {
+    /// Of the synthesised master tile.
+    pub tile: f32,
+    /// Of the tileable texture.
+    pub texture: f32,
+    /// Of the (resampled) exemplar's source window: what an unbroken texture gives.
+    pub exemplar: f32,
 }
 
 /// Wall-clock times of the stages, milliseconds.
@@ -194,7 +218,8 @@ pub struct Mesostructure {
     pub tile_normals: Vec<Vec3>,
     /// Master tile specular occlusion (rho_s scale in [0, 1]), row-major.
     pub tile_occlusion: Vec<f32>,
-    /// Source-tile pixel `(col, row)` each master pixel was copied from.
+    /// Texel `(col, row)` of the resampled exemplar (see `quality.scale.factor`) whose match
+    /// each master pixel copies (before blending).
     pub tile_source: Vec<(u32, u32)>,
     /// The larger tileable texture synthesised from the master tile.
     pub large: TileableTexture,
@@ -532,6 +557,126 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// Largest factor the exemplar is resampled by, either way ([`estimate_scale`]).
+pub const MAX_RESAMPLE: f32 = 3.0;
+/// Frequencies above this (cycles per pixel) are left out of the scale measurement: there the
+/// photo's shot noise, which the rendered exemplar lacks, dominates the texture.
+pub const SCALE_CUTOFF: f64 = 0.25;
+
+/// The master tile's feature scale measured against the exemplar's.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScaleEstimate {
+    /// Factor the exemplar is resampled by (photo pixels per exemplar texel), clamped to
+    /// `[1 / MAX_RESAMPLE, MAX_RESAMPLE]`.
+    pub factor: f32,
+    /// The factor before clamping.
+    pub measured: f32,
+    /// Band-limited texture scale of the photographed master tile, pixels.
+    pub photo_scale_px: f32,
+    /// The same of the exemplar rendered flat at 1:1, pixels.
+    pub exemplar_scale_px: f32,
+}
+
+/// Mean band-limited texture scale ([`band_limited_scale_px`] of compressed luminance, pixels)
+/// of nine `w x h` windows of `exemplar` (a 3 x 3 grid over it) rendered flat with `table`:
+/// one 128 px window of these maps varies by 10-20 % in scale.
+fn rendered_scale_px(exemplar: &MesoExemplar, table: &ShadingTable, brdf: &Brdf, w: usize, h: usize, s: f32) -> Result<f32> {
+    let (w, h) = (w.min(exemplar.width), h.min(exemplar.height));
+    let mut sum = 0.0f64;
+    let mut count = 0;
+    for k in 0..9 {
+        let (fx, fy) = ((k % 3) as f32 / 2.0, (k / 3) as f32 / 2.0);
+        let x0 = ((exemplar.width - w) as f32 * fx) as i64;
+        let y0 = ((exemplar.height - h) as f32 * fy) as i64;
+        let (n, o) = exemplar.window(x0, y0, w, h)?;
+        let img = table.render(brdf, w, h, &n, &o)?;
+        let lum: Vec<f32> = compress(&img, s).iter().map(|&v| luminance(v)).collect();
+        if let Ok(v) = band_limited_scale_px(w, h, &lum, SCALE_CUTOFF) {
+            sum += f64::from(v);
+            count += 1;
+        }
+    }
+    if count == 0 {
+        return Err(Error::Usage(format!("mesostructure: exemplar '{}' renders without texture", exemplar.name)));
+    }
+    Ok((sum / count as f64) as f32)
+}
+
+/// Estimates how many photo pixels one exemplar texel spans: the fixed point of resampling the
+/// exemplar until its flat rendering (same BRDF, probe and tile size) has the photo's
+/// band-limited texture scale (at most four rounds; rendering commutes with resampling, so the
+/// first ratio is already close). `photo_lum` is the compressed luminance of the `tw x th`
+/// master tile, `s` the compression scale.
+pub fn estimate_scale(
+    photo_lum: &[f32],
+    tw: usize,
+    th: usize,
+    exemplar: &MesoExemplar,
+    table: &ShadingTable,
+    brdf: &Brdf,
+    s: f32,
+) -> Result<ScaleEstimate> {
+    let photo_scale_px = band_limited_scale_px(tw, th, photo_lum, SCALE_CUTOFF)?;
+    let exemplar_scale_px = rendered_scale_px(exemplar, table, brdf, tw, th, s)?;
+    let mut k = photo_scale_px / exemplar_scale_px;
+    for _ in 0..3 {
+        let kc = k.clamp(1.0 / MAX_RESAMPLE, MAX_RESAMPLE);
+        let at_k = rendered_scale_px(&exemplar.resampled(kc)?, table, brdf, tw, th, s)?;
+        let ratio = photo_scale_px / at_k;
+        k = kc * ratio;
+        if (ratio - 1.0).abs() < 0.01 || !k.is_finite() {
+            break;
+        }
+    }
+    if !k.is_finite() {
+        return Err(Error::Usage(format!("mesostructure: the scale of exemplar '{}' could not be measured", exemplar.name)));
+    }
+    Ok(ScaleEstimate { factor: k.clamp(1.0 / MAX_RESAMPLE, MAX_RESAMPLE), measured: k, photo_scale_px, exemplar_scale_px })
+}
+
+/// Half-width of the blending of [`vote`], pixels.
+const VOTE_RADIUS: i64 = 2;
+/// Gaussian standard deviation of the blending weights of [`vote`], pixels.
+const VOTE_SIGMA: f32 = 1.2;
+
+/// Texture-optimisation blending (Kwatra et al. 2005, one voting step): every target pixel p
+/// becomes the Gaussian-weighted mean of what the matches of its neighbours p + o say about it
+/// (source pixel `chosen(p + o) - o`), over `|o| <= VOTE_RADIUS` inside the target and the
+/// source. Where neighbouring matches are coherent (the same shift) this is the plain copy;
+/// across a seam between two copied pieces it blends them, so no staircase edge remains.
+/// Normals are renormalised.
+fn vote(chosen: &[(i64, i64)], tw: usize, th: usize, sw: usize, sh: usize, normals: &[Vec3], occlusion: &[f32]) -> (Vec<Vec3>, Vec<f32>) {
+    let mut out_n = Vec::with_capacity(tw * th);
+    let mut out_o = Vec::with_capacity(tw * th);
+    for py in 0..th as i64 {
+        for px in 0..tw as i64 {
+            let (mut n, mut o, mut wsum) = (Vec3::ZERO, 0.0f32, 0.0f32);
+            for dy in -VOTE_RADIUS..=VOTE_RADIUS {
+                for dx in -VOTE_RADIUS..=VOTE_RADIUS {
+                    let (nx, ny) = (px + dx, py + dy);
+                    if nx < 0 || ny < 0 || nx >= tw as i64 || ny >= th as i64 {
+                        continue;
+                    }
+                    let (qx, qy) = chosen[(ny * tw as i64 + nx) as usize];
+                    let (sx, sy) = (qx - dx, qy - dy);
+                    if sx < 0 || sy < 0 || sx >= sw as i64 || sy >= sh as i64 {
+                        continue;
+                    }
+                    let w = (-((dx * dx + dy * dy) as f32) / (2.0 * VOTE_SIGMA * VOTE_SIGMA)).exp();
+                    let q = (sy * sw as i64 + sx) as usize;
+                    n += w * normals[q];
+                    o += w * occlusion[q];
+                    wsum += w;
+                }
+            }
+            // The pixel's own match always votes (o = 0), so wsum > 0.
+            out_n.push(n.normalize_or(Vec3::Z));
+            out_o.push((o / wsum.max(1e-12)).clamp(0.0, 1.0));
+        }
+    }
+    (out_n, out_o)
+}
+
 /// Synthesises the master tile's normals and specular occlusion from `exemplar` (paper section
 /// 4), then a larger tileable texture from them, with quality figures and warnings.
 /// `master_tile` is linear radiance in the probe's units (see [`crop_master_tile`]).
@@ -563,15 +708,6 @@ pub fn synthesize(
     if !(settings.normal_weight.is_finite() && settings.normal_weight >= 0.0) {
         return Err(Error::Usage(format!("normal_weight must be finite and >= 0, got {}", settings.normal_weight)));
     }
-    let exemplar_scale = feature_scale_px(exemplar.width, exemplar.height, &exemplar.normals)?;
-    let side = settings.neighbourhood.side(exemplar_scale);
-    let r = (side / 2) as i64;
-    if settings.source_size < side + 8 {
-        return Err(Error::Usage(format!(
-            "source tile of {} px is too small for a {side}x{side} window",
-            settings.source_size
-        )));
-    }
     let mut lum: Vec<f32> = master_tile.pixels.iter().map(|&p| luminance(p).max(0.0)).collect();
     lum.sort_by(f32::total_cmp);
     let s = lum[lum.len() / 2];
@@ -581,12 +717,28 @@ pub fn synthesize(
     }
 
     let t0 = Instant::now();
-    let radius = if settings.sphere_radius_px > 0.0 { settings.sphere_radius_px } else { 3.0 * settings.source_size as f32 };
-    let source: SourceTile = render_source_tile(integrator, brdf, exemplar, settings.source_size, radius)?;
+    let table = ShadingTable::for_normals(integrator, brdf.roughness, &exemplar.normals);
+    let highlight = locate_highlight(integrator, brdf)?;
+    let highlight_tilt_deg = highlight.z.clamp(-1.0, 1.0).acos().to_degrees();
+    let t_app = compress(master_tile, s);
+    let t_lum: Vec<f32> = t_app.iter().map(|&v| luminance(v)).collect();
+    let scale = if settings.resample {
+        estimate_scale(&t_lum, tw, th, exemplar, &table, brdf, s)?
+    } else {
+        ScaleEstimate { factor: 1.0, measured: f32::NAN, photo_scale_px: f32::NAN, exemplar_scale_px: f32::NAN }
+    };
+    let resampled = if scale.factor == 1.0 { exemplar.clone() } else { exemplar.resampled(scale.factor)? };
+    let exemplar_scale = feature_scale_px(exemplar.width, exemplar.height, &exemplar.normals)? * scale.factor;
+    let side = settings.neighbourhood.side(exemplar_scale);
+    let r = (side / 2) as i64;
+    let source: SourceTile = render_flat_source(&table, brdf, &resampled, settings.source_size)?;
+    let ss = source.size();
+    if ss < side + 8 {
+        return Err(Error::Usage(format!("source tile of {ss} px is too small for a {side}x{side} window")));
+    }
     let source_ms = ms(t0);
 
     let t1 = Instant::now();
-    let t_app = compress(master_tile, s);
     let s_app = compress(&source.appearance, s);
     let var_app = variance3(&s_app);
     if var_app.is_nan() || var_app <= 1e-12 {
@@ -596,8 +748,8 @@ pub fn synthesize(
         )));
     }
     // Mean of var(n.x) and var(n.y): variance3 of (x, y, x) weighs x twice, so correct it.
-    let nx_only: Vec<[f32; 3]> = source.world_normals.iter().map(|n| [n.x, n.x, n.x]).collect();
-    let ny_only: Vec<[f32; 3]> = source.world_normals.iter().map(|n| [n.y, n.y, n.y]).collect();
+    let nx_only: Vec<[f32; 3]> = source.normals.iter().map(|n| [n.x, n.x, n.x]).collect();
+    let ny_only: Vec<[f32; 3]> = source.normals.iter().map(|n| [n.y, n.y, n.y]).collect();
     let var_n = 0.5 * (variance3(&nx_only) + variance3(&ny_only));
     let wn = if var_n > 1e-12 && var_app > 0.0 { settings.normal_weight * (var_app / var_n).sqrt() } else { 0.0 };
     let sigma = window_sigma(side);
@@ -612,8 +764,8 @@ pub fn synthesize(
         weights,
         tw,
         th,
-        s: settings.source_size,
-        s_nrm: source.world_normals.iter().map(|n| [n.x * wn, n.y * wn]).collect(),
+        s: ss,
+        s_nrm: source.normals.iter().map(|n| [n.x * wn, n.y * wn]).collect(),
         t_nrm: vec![[0.0; 2]; tw * th],
         t_app,
         s_app,
@@ -629,12 +781,15 @@ pub fn synthesize(
         }
         Search::Exhaustive => search_exhaustive(&mut pb)?,
     };
+    let chosen_xy: Vec<(i64, i64)> = chosen.iter().map(|&q| ((q % ss) as i64, (q / ss) as i64)).collect();
+    let (tile_normals, tile_occlusion) = if settings.blend {
+        vote(&chosen_xy, tw, th, ss, ss, &source.normals, &source.occlusion)
+    } else {
+        (chosen.iter().map(|&q| source.normals[q]).collect(), chosen.iter().map(|&q| source.occlusion[q]).collect())
+    };
+    let (ox, oy) = source.origin;
+    let tile_source: Vec<(u32, u32)> = chosen_xy.iter().map(|&(x, y)| ((x as usize + ox) as u32, (y as usize + oy) as u32)).collect();
     let matching_ms = ms(t1);
-
-    let tile_normals: Vec<Vec3> = chosen.iter().map(|&q| source.world_normals[q]).collect();
-    let tile_occlusion: Vec<f32> = chosen.iter().map(|&q| source.occlusion[q]).collect();
-    let ss = settings.source_size;
-    let tile_source: Vec<(u32, u32)> = chosen.iter().map(|&q| ((q % ss) as u32, (q / ss) as u32)).collect();
 
     let t2 = Instant::now();
     let var_t = variance3(&pb.t_app);
@@ -645,42 +800,43 @@ pub fn synthesize(
         app_sum += f64::from(a) / f64::from(pb.terms(px, py));
     }
     let match_error = if var_t > 0.0 { (app_sum / chosen.len() as f64 / (2.0 * f64::from(var_t))) as f32 } else { 0.0 };
-    let rerender = render_flat(integrator, brdf, tw, th, &tile_normals, &tile_occlusion)?;
+    let rerender = table.render(brdf, tw, th, &tile_normals, &tile_occlusion)?;
     let rerender_error = relative_rms(&compress(&rerender, s), &pb.t_app);
     // A flat surface is one colour: shade it once.
     let flat_colour = render_flat(integrator, brdf, 1, 1, &[Vec3::Z], &[1.0])?.pixels[0];
     let flat = RgbImage::from_pixels(tw, th, vec![flat_colour; tw * th]);
     let flat_baseline_error = relative_rms(&compress(&flat, s), &pb.t_app);
-    let lum_of = |c: &[[f32; 3]]| -> Vec<f32> { c.iter().map(|&v| luminance(v)).collect() };
-    let photo_scale_px = image_scale_px(tw, th, &lum_of(&pb.t_app)).unwrap_or(f32::NAN);
-    let source_scale_px = image_scale_px(ss, ss, &lum_of(&pb.s_app)).unwrap_or(f32::NAN);
-    let scale_ratio = photo_scale_px / source_scale_px;
+    let photo_scale_px = image_scale_px(tw, th, &t_lum).unwrap_or(f32::NAN);
+    let src_lum: Vec<f32> = pb.s_app.iter().map(|&v| luminance(v)).collect();
+    let source_scale_px = image_scale_px(ss, ss, &src_lum).unwrap_or(f32::NAN);
     let quality_ms = ms(t2);
 
     let mut warnings = Vec::new();
     let name = &exemplar.name;
-    if !scale_ratio.is_finite() {
+    let limit = 1.0 / SCALE_RATIO_LIMIT..=SCALE_RATIO_LIMIT;
+    if settings.resample && scale.measured != scale.factor {
         warnings.push(format!(
-            "mesostructure: the master tile or the rendered exemplar '{name}' shows no texture; the synthesised mesostructure is unreliable"
+            "the master tile's features measure {:.2}x those of exemplar '{name}' (band-limited feature scale {:.1} px vs \
+             {:.1} px rendered 1:1), beyond the {MAX_RESAMPLE}x it is resampled by: resampled by {:.2}; pick an exemplar of similar scale",
+            scale.measured, scale.photo_scale_px, scale.exemplar_scale_px, scale.factor
         ));
-    } else if !(1.0 / SCALE_RATIO_LIMIT..=SCALE_RATIO_LIMIT).contains(&scale_ratio) {
-        let (factor, word) = if scale_ratio > 1.0 { (scale_ratio, "coarser") } else { (1.0 / scale_ratio, "finer") };
+    } else if settings.resample && !limit.contains(&scale.factor) {
         warnings.push(format!(
-            "mesostructure: the master tile's texture is {factor:.1}x {word} than exemplar '{name}' renders \
-             (feature scale {photo_scale_px:.1} px vs {source_scale_px:.1} px): pick an exemplar of similar scale"
+            "the master tile's features measure {:.2}x those of exemplar '{name}' (band-limited feature scale {:.1} px vs \
+             {:.1} px rendered 1:1): the exemplar was resampled by {:.2} before matching",
+            scale.factor, scale.photo_scale_px, scale.exemplar_scale_px, scale.factor
         ));
     }
     if rerender_error > RERENDER_ERROR_LIMIT || rerender_error >= flat_baseline_error {
         warnings.push(format!(
-            "mesostructure: the synthesised normals re-render the master tile poorly (relative error {rerender_error:.2}, \
+            "the synthesised normals re-render the master tile poorly (relative error {rerender_error:.2}, \
              {flat_baseline_error:.2} for a flat surface, match error {match_error:.2}): exemplar '{name}' may not fit"
         ));
     }
-    if source.highlight_tilt_deg > HIGHLIGHT_TILT_LIMIT_DEG {
+    if highlight_tilt_deg > HIGHLIGHT_TILT_LIMIT_DEG {
         warnings.push(format!(
-            "mesostructure: the dominant highlight is {:.0} deg from the view direction, so a flat front-facing master \
-             tile cannot show it the way the source tile does",
-            source.highlight_tilt_deg
+            "the dominant highlight is {highlight_tilt_deg:.0} deg from the view direction, so a flat front-facing master \
+             tile shows it only on its steepest facets"
         ));
     }
 
@@ -691,9 +847,15 @@ pub fn synthesize(
         th,
         &tile_normals,
         &tile_occlusion,
-        &TilingSettings { size: large_size, seed: settings.seed ^ 0x5EED, ..TilingSettings::default() },
+        &TilingSettings { size: large_size, seed: settings.seed ^ 0x5EED, blend: settings.blend, ..TilingSettings::default() },
     )?;
     let large_ms = ms(t3);
+    let texture_tv_distance = slope_tv_distance(&large.normals, &tile_normals) as f32;
+    let edges = EdgeStatistics {
+        tile: edge_statistic(tw, th, &tile_normals),
+        texture: edge_statistic(large.size, large.size, &large.normals),
+        exemplar: edge_statistic(ss, ss, &source.normals),
+    };
 
     Ok(Mesostructure {
         exemplar: exemplar.name.clone(),
@@ -711,9 +873,12 @@ pub fn synthesize(
             flat_baseline_error,
             photo_scale_px,
             source_scale_px,
-            scale_ratio,
+            scale_ratio: photo_scale_px / source_scale_px,
+            scale,
             exemplar_scale_px: exemplar_scale,
-            highlight_tilt_deg: source.highlight_tilt_deg,
+            highlight_tilt_deg,
+            texture_tv_distance,
+            edges,
         },
         warnings,
         timings: SynthesisTimings { source_ms, matching_ms, large_ms, quality_ms },

@@ -23,11 +23,13 @@ pub struct TilingSettings {
     pub iterations: usize,
     /// Seed of the initialisation and random search.
     pub seed: u64,
+    /// Blend the copied pieces where they meet (one voting step, see [`synthesize_tileable`]).
+    pub blend: bool,
 }
 
 impl Default for TilingSettings {
     fn default() -> Self {
-        Self { size: 256, window: 9, iterations: 6, seed: 1 }
+        Self { size: 256, window: 9, iterations: 6, seed: 1, blend: true }
     }
 }
 
@@ -40,7 +42,7 @@ pub struct TileableTexture {
     pub normals: Vec<Vec3>,
     /// Specular occlusion in [0, 1], row-major.
     pub occlusion: Vec<f32>,
-    /// Master-tile pixel `(col, row)` each output pixel was copied from.
+    /// Master-tile pixel `(col, row)` each output pixel was matched to (before blending).
     pub source: Vec<(u32, u32)>,
 }
 
@@ -173,10 +175,66 @@ pub fn synthesize_tileable(
         }
     }
     let src = |&(x, y): &(i64, i64)| (y * wi + x) as usize;
+    let (normals_out, occlusion_out) = if settings.blend {
+        vote_torus(&nnf, n, w, h, normals, occlusion)
+    } else {
+        (nnf.iter().map(|q| normals[src(q)]).collect(), nnf.iter().map(|q| occlusion[src(q)]).collect())
+    };
     Ok(TileableTexture {
         size: n,
-        normals: nnf.iter().map(|q| normals[src(q)]).collect(),
-        occlusion: nnf.iter().map(|q| occlusion[src(q)]).collect(),
+        normals: without_mean_slope(&normals_out),
+        occlusion: occlusion_out,
         source: nnf.iter().map(|&(x, y)| (x as u32, y as u32)).collect(),
     })
+}
+
+/// The normals with their mean slope removed: slopes `(n.x / n.z, n.y / n.z)` shifted so they
+/// average to 0, normals rebuilt as `normalize(sx, sy, 1)`. A tileable (periodic) height field
+/// has zero mean slope, so its normal map's mean normal is the macro normal +z; a copy of a
+/// few features of a tile averages a few degrees off, which would tilt the whole asset.
+pub fn without_mean_slope(normals: &[Vec3]) -> Vec<Vec3> {
+    let z = |n: &Vec3| n.z.max(0.05);
+    let count = normals.len().max(1) as f64;
+    let mx = normals.iter().map(|n| f64::from(n.x / z(n))).sum::<f64>() / count;
+    let my = normals.iter().map(|n| f64::from(n.y / z(n))).sum::<f64>() / count;
+    normals
+        .iter()
+        .map(|n| Vec3::new(n.x / z(n) - mx as f32, n.y / z(n) - my as f32, 1.0).normalize_or(Vec3::Z))
+        .collect()
+}
+
+/// Half-width and Gaussian standard deviation (pixels) of the blending of [`vote_torus`].
+const VOTE_RADIUS: i64 = 2;
+const VOTE_SIGMA: f32 = 1.2;
+
+/// One texture-optimisation voting step on the torus: output pixel p is the Gaussian-weighted
+/// mean of the master pixels `nnf(p + o) - o` its neighbours' matches assign to it (offsets
+/// wrap round the torus; master pixels outside the tile do not vote). Coherent regions are
+/// copied unchanged; seams between pieces are blended. Normals renormalised.
+fn vote_torus(nnf: &[(i64, i64)], n: usize, w: usize, h: usize, normals: &[Vec3], occlusion: &[f32]) -> (Vec<Vec3>, Vec<f32>) {
+    let ni = n as i64;
+    let mut out_n = Vec::with_capacity(n * n);
+    let mut out_o = Vec::with_capacity(n * n);
+    for py in 0..ni {
+        for px in 0..ni {
+            let (mut acc, mut occ, mut wsum) = (Vec3::ZERO, 0.0f32, 0.0f32);
+            for dy in -VOTE_RADIUS..=VOTE_RADIUS {
+                for dx in -VOTE_RADIUS..=VOTE_RADIUS {
+                    let (qx, qy) = nnf[((py + dy).rem_euclid(ni) * ni + (px + dx).rem_euclid(ni)) as usize];
+                    let (sx, sy) = (qx - dx, qy - dy);
+                    if sx < 0 || sy < 0 || sx >= w as i64 || sy >= h as i64 {
+                        continue;
+                    }
+                    let wt = (-((dx * dx + dy * dy) as f32) / (2.0 * VOTE_SIGMA * VOTE_SIGMA)).exp();
+                    let k = (sy * w as i64 + sx) as usize;
+                    acc += wt * normals[k];
+                    occ += wt * occlusion[k];
+                    wsum += wt;
+                }
+            }
+            out_n.push(acc.normalize_or(Vec3::Z));
+            out_o.push((occ / wsum.max(1e-12)).clamp(0.0, 1.0));
+        }
+    }
+    (out_n, out_o)
 }
