@@ -115,6 +115,68 @@ fn occlusion_is_one_when_flat_and_lower_in_a_pit() {
 }
 
 #[test]
+fn mirrored_integration_recovers_a_height_field_that_does_not_tile() {
+    // A tilted plane plus an off-centre bump: not periodic (opposite edges differ by 0.15 * 64 px).
+    let (w, h) = (64usize, 48usize);
+    let height_at = |c: f32, r: f32| 0.15 * c - 0.05 * r + 3.0 * (-((c - 20.0).powi(2) + (r - 30.0).powi(2)) / 50.0).exp();
+    let mut truth = Vec::with_capacity(w * h);
+    let mut normals = Vec::with_capacity(w * h);
+    for r in 0..h {
+        for c in 0..w {
+            let (cf, rf) = (c as f32, r as f32);
+            truth.push(height_at(cf, rf));
+            let e = 1e-2;
+            let hx = (height_at(cf + e, rf) - height_at(cf - e, rf)) / (2.0 * e);
+            let hy = (height_at(cf, rf + e) - height_at(cf, rf - e)) / (2.0 * e);
+            normals.push(Vec3::new(-hx, hy, 1.0).normalize());
+        }
+    }
+    let mean = truth.iter().sum::<f32>() / truth.len() as f32;
+    let got = swatch::mesostructure::frankot_chellappa_mirrored(w, h, &normals).unwrap();
+    let rms = |a: &[f32]| (a.iter().zip(&truth).map(|(g, t)| (g - (t - mean)).powi(2)).sum::<f32>() / a.len() as f32).sqrt();
+    let periodic = frankot_chellappa(w, h, &normals).unwrap();
+    let (e_mirror, e_periodic) = (rms(&got), rms(&periodic));
+    eprintln!("height RMS error: mirrored {e_mirror:.3} px, periodic {e_periodic:.3} px (range {:.1} px)", 0.15 * 64.0);
+    // Exact up to the discretisation of the kinks at the mirrors; the periodic solution cannot
+    // hold the ramp at all.
+    assert!(e_mirror < 0.15, "mirrored integration off by {e_mirror} px");
+    assert!(e_periodic > 5.0 * e_mirror, "periodic {e_periodic} vs mirrored {e_mirror}");
+}
+
+#[test]
+fn occlusion_never_reads_across_the_map_edge() {
+    // A tall ridge hugging the right edge: a periodic horizon search from the left edge sees
+    // it round the wrap; the shipped (clamped) derivation must not.
+    let (w, h) = (48usize, 32usize);
+    let params = OcclusionParams { radius_px: 8.0, directions: 16 };
+    let ridge = |c: usize| if c >= w - 3 { 6.0f32 } else { 0.0 };
+    let heights: Vec<f32> = (0..w * h).map(|i| ridge(i % w)).collect();
+    let periodic = horizon_occlusion(w, h, &heights, params).unwrap();
+    let clamped = swatch::mesostructure::horizon_occlusion_with(w, h, &heights, params, swatch::mesostructure::Edges::Clamped).unwrap();
+    let left_edge = |o: &[f32]| (0..h).map(|r| o[r * w]).fold(1.0f32, f32::min);
+    eprintln!("left-edge occlusion: periodic {:.3}, clamped {:.3}", left_edge(&periodic), left_edge(&clamped));
+    assert!(left_edge(&periodic) < 0.9, "the test cannot tell: periodic search sees no ridge");
+    assert!(left_edge(&clamped) > 0.999, "clamped search read across the edge: {}", left_edge(&clamped));
+    // Through the shipped derivation, from normals: left-edge occlusion is the same with and
+    // without the ridge at the right edge.
+    let bump = |c: usize| 8.0 * (-((c as f32 - (w as f32 - 2.0)).powi(2)) / 2.0).exp();
+    let normals: Vec<Vec3> = (0..w * h)
+        .map(|i| {
+            let c = i % w;
+            let hx = (bump(c + 1) - bump(c.saturating_sub(1))) / 2.0;
+            Vec3::new(-hx, 0.0, 1.0).normalize()
+        })
+        .collect();
+    let (_, with) = derive_occlusion(w, h, &normals, params).unwrap();
+    let (_, without) = derive_occlusion(w, h, &vec![Vec3::Z; w * h], params).unwrap();
+    for r in 0..h {
+        for c in 0..4 {
+            assert!((with[r * w + c] - without[r * w + c]).abs() < 1e-3, "({c}, {r}): {} vs {}", with[r * w + c], without[r * w + c]);
+        }
+    }
+}
+
+#[test]
 fn occlusion_rejects_bad_parameters() {
     let flat = vec![0.0f32; 16];
     assert!(horizon_occlusion(4, 4, &flat, OcclusionParams { radius_px: 0.5, directions: 8 }).is_err());
@@ -356,10 +418,11 @@ fn regenerate_shipped_exemplars() {
             occlusion_mean: (occlusion_mean * 1000.0).round() / 1000.0,
             occlusion_min: (occlusion_min * 1000.0).round() / 1000.0,
             occlusion_method: format!(
-                "Frankot-Chellappa height (periodic FFT, pixels of the map, slopes -n.x/n.z and \
-                 +n.y/n.z with n.z floored at 0.05), then horizon occlusion: mean over {} azimuths \
-                 of cos^2 of the highest horizon elevation within {} px (1 = open, flat = 1), \
-                 stored as 8-bit linear grey",
+                "Frankot-Chellappa height of the mirrored map (the maps do not tile: FFT on the \
+                 2w x 2h even reflection, cut back; pixels of the map, slopes -n.x/n.z and +n.y/n.z \
+                 with n.z floored at 0.05), then horizon occlusion clamped at the map's edges: mean \
+                 over {} azimuths of cos^2 of the highest horizon elevation within {} px (1 = open, \
+                 flat = 1), stored as 8-bit linear grey",
                 params.directions, params.radius_px
             ),
         });
@@ -694,6 +757,43 @@ mod synthesis {
         assert!((rms_synth / rms_truth - 1.0).abs() < 0.15, "RMS slope {rms_synth} vs {rms_truth}");
         assert!(tv < 0.15, "slope histogram distance {tv}");
         assert!(m.warnings.is_empty(), "matched exemplar warned: {:?}", m.warnings);
+    }
+
+    #[test]
+    fn the_photo_scale_is_measured_and_the_exemplar_resampled_to_it() {
+        // The photo shows leather_grain at 1.4 photo pixels per texel (as a planar mapping would):
+        // the synthesis must measure about that, resample, say so once, and keep the slopes.
+        let integ = integrator();
+        let ex = exemplar("leather_grain");
+        let big = ex.resampled(1.4).unwrap();
+        let (w, h) = (128, 128);
+        let (tn, to) = big.window(250, 300, w, h).unwrap();
+        let tile = photo(&integ, &tn, &to, w, h);
+        let settings = SynthesisSettings { large_size: 128, ..SynthesisSettings::default() };
+        let m = synthesize(&tile, &BRDF, &integ, &ex, &settings).unwrap();
+        check_finite(&m);
+        let q = &m.quality;
+        let fixed = synthesize(&tile, &BRDF, &integ, &ex, &SynthesisSettings { resample: false, ..settings.clone() }).unwrap();
+        let rms = swatch::mesostructure::stats::rms_slope;
+        eprintln!(
+            "true 1.4: measured {:.3} (photo {:.1} px, exemplar {:.1} px at 1:1); re-render {:.3} resampled vs {:.3} at 1:1; \
+             TV {:.3} vs {:.3}; RMS slope {:.3} vs {:.3} (truth {:.3}); warnings {:?}",
+            q.scale.factor, q.scale.photo_scale_px, q.scale.exemplar_scale_px, q.rerender_error, fixed.quality.rerender_error,
+            slope_tv_distance(&m.tile_normals, &tn), slope_tv_distance(&fixed.tile_normals, &tn),
+            rms(&m.tile_normals), rms(&fixed.tile_normals), rms(&tn), m.warnings
+        );
+        assert!((q.scale.factor / 1.4 - 1.0).abs() < 0.15, "measured {} for 1.4", q.scale.factor);
+        assert!(q.rerender_error < fixed.quality.rerender_error, "resampling did not help");
+        // Within [1/1.5, 1.5]: no scale warning; none carries a doubled prefix either way.
+        assert!(m.warnings.iter().all(|w| !w.starts_with("mesostructure:")), "{:?}", m.warnings);
+        // At 2.2x the warning reports the ratio and what was done.
+        let bigger = ex.resampled(2.2).unwrap();
+        let (tn2, to2) = bigger.window(400, 400, w, h).unwrap();
+        let m2 = synthesize(&photo(&integ, &tn2, &to2, w, h), &BRDF, &integ, &ex, &settings).unwrap();
+        eprintln!("true 2.2: measured {:.3}; warnings {:?}", m2.quality.scale.factor, m2.warnings);
+        let warning = m2.warnings.iter().find(|w| w.contains("resampled by")).expect("a scale warning");
+        assert!(warning.contains(&format!("{:.2}", m2.quality.scale.factor)) && warning.contains("leather_grain"), "{warning}");
+        assert!((m2.quality.scale.factor / 2.2 - 1.0).abs() < 0.2, "measured {} for 2.2", m2.quality.scale.factor);
     }
 
     #[test]

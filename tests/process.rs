@@ -381,6 +381,11 @@ fn mesostructure_is_synthesised_only_when_the_capture_asks_for_it() {
     // the package must say so rather than pass silently.
     let warnings = m["diagnostics"]["warnings"].as_array().expect("warnings");
     assert!(warnings.iter().any(|w| w.as_str().is_some_and(|s| s.starts_with("mesostructure:"))), "no mesostructure warning: {warnings:?}");
+    // See issue 12: the prefix once came twice.
+    assert!(!warnings.iter().any(|w| w.as_str().is_some_and(|s| s.starts_with("mesostructure: mesostructure:"))), "{warnings:?}");
+    for f in ["master_normal.exr", "master_normal.png", "master_specular_occlusion.exr"] {
+        assert!(pkg.join(f).is_file(), "package lacks {f}");
+    }
     for f in ["normal.exr", "specular_occlusion.exr"] {
         let path = pkg.join(f);
         let text = oiiotool(&["--info", "-v", "--stats", path.to_str().expect("utf-8")]);

@@ -1,7 +1,9 @@
 //! Geometry derived from a tangent-space normal map: slopes, the integrability (curl) check
 //! that decides a map's green-channel convention, Frankot-Chellappa height integration, the
 //! feature scale and the horizon-based specular occlusion. Pure functions on pixel grids; every
-//! grid is row-major, `width` columns by `height` rows, and treated as periodic (tileable).
+//! grid is row-major, `width` columns by `height` rows. The spectral measures treat a grid as
+//! periodic; the shipped derivation ([`derive_occlusion`]) does not, because the library maps do
+//! not tile: it integrates the mirrored map and marches horizons clamped at the edges.
 //!
 //! Conventions: a normal is `(x, y, z)` with +x towards increasing column, +y towards
 //! *decreasing* row (up in the image, the OpenGL convention) and +z out of the surface. The
@@ -196,19 +198,62 @@ fn spectral_moments(width: usize, height: usize, energy: impl Fn(usize) -> f64) 
     (power, weighted)
 }
 
-/// Bilinear sample of a periodic grid at (x, y) in pixels (column, row).
-fn sample_periodic(h: &[f32], width: usize, height: usize, x: f32, y: f32) -> f32 {
+/// Frankot-Chellappa integration of a map that does not tile: the slopes are extended by even
+/// reflection of the height field to a `2 width x 2 height` torus (mirrored copies negate n.x
+/// across a vertical mirror and n.y across a horizontal one), integrated there
+/// ([`frankot_chellappa`]) and cut back to the original grid. The map's opposite edges never
+/// meet, and a map with a net slope keeps it (pixels, mean removed).
+pub fn frankot_chellappa_mirrored(width: usize, height: usize, normals: &[Vec3]) -> Result<Vec<f32>> {
+    check_grid(width, height, normals.len(), "frankot_chellappa_mirrored")?;
+    let (w2, h2) = (2 * width, 2 * height);
+    let mut ext = Vec::with_capacity(w2 * h2);
+    for r in 0..h2 {
+        let (rr, fy) = if r < height { (r, 1.0) } else { (h2 - 1 - r, -1.0) };
+        for c in 0..w2 {
+            let (cc, fx) = if c < width { (c, 1.0) } else { (w2 - 1 - c, -1.0) };
+            let n = normals[rr * width + cc];
+            ext.push(Vec3::new(fx * n.x, fy * n.y, n.z));
+        }
+    }
+    let full = frankot_chellappa(w2, h2, &ext)?;
+    let mut out = Vec::with_capacity(width * height);
+    for r in 0..height {
+        out.extend_from_slice(&full[r * w2..r * w2 + width]);
+    }
+    let mean = out.iter().map(|&v| f64::from(v)).sum::<f64>() / out.len() as f64;
+    Ok(out.iter().map(|&v| v - mean as f32).collect())
+}
+
+/// How grid lookups treat the edges.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Edges {
+    /// The grid tiles: lookups wrap round.
+    Periodic,
+    /// The grid does not tile: lookups clamp to the edge (nothing is read across it).
+    Clamped,
+}
+
+/// Bilinear sample of a grid at (x, y) in pixels (column, row), wrapping or clamping.
+fn sample_grid(h: &[f32], width: usize, height: usize, x: f32, y: f32, edges: Edges) -> f32 {
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);
-    let wrap = |v: f32, n: usize| (v as i64).rem_euclid(n as i64) as usize;
-    let (c0, r0) = (wrap(x0, width), wrap(y0, height));
-    let (c1, r1) = ((c0 + 1) % width, (r0 + 1) % height);
+    let (c0, r0, c1, r1) = match edges {
+        Edges::Periodic => {
+            let wrap = |v: f32, n: usize| (v as i64).rem_euclid(n as i64) as usize;
+            let (c0, r0) = (wrap(x0, width), wrap(y0, height));
+            (c0, r0, (c0 + 1) % width, (r0 + 1) % height)
+        }
+        Edges::Clamped => {
+            let clamp = |v: f32, n: usize| (v as i64).clamp(0, n as i64 - 1) as usize;
+            (clamp(x0, width), clamp(y0, height), clamp(x0 + 1.0, width), clamp(y0 + 1.0, height))
+        }
+    };
     let top = h[r0 * width + c0] * (1.0 - fx) + h[r0 * width + c1] * fx;
     let bottom = h[r1 * width + c0] * (1.0 - fx) + h[r1 * width + c1] * fx;
     top * (1.0 - fy) + bottom * fy
 }
 
-/// Horizon-based specular occlusion of a periodic height field (pixels): for each pixel, the
+/// Horizon-based specular occlusion of a height field (pixels) that tiles: for each pixel, the
 /// cosine-weighted fraction of the upper hemisphere (about the macro normal +z) that the height
 /// field leaves open within `radius_px`. In each of `directions` azimuths the highest horizon
 /// elevation t (marched in 1-pixel steps, bilinear) blocks a share 1 - cos^2 t; the result is the
@@ -218,6 +263,18 @@ pub fn horizon_occlusion(
     height: usize,
     heights: &[f32],
     params: OcclusionParams,
+) -> Result<Vec<f32>> {
+    horizon_occlusion_with(width, height, heights, params, Edges::Periodic)
+}
+
+/// [`horizon_occlusion`] with the edges treated as `edges` (clamped: horizons stop at the map's
+/// edge instead of wrapping round it).
+pub fn horizon_occlusion_with(
+    width: usize,
+    height: usize,
+    heights: &[f32],
+    params: OcclusionParams,
+    edges: Edges,
 ) -> Result<Vec<f32>> {
     check_grid(width, height, heights.len(), "horizon_occlusion")?;
     let radius_ok = params.radius_px.is_finite() && params.radius_px >= 1.0;
@@ -245,7 +302,11 @@ pub fn horizon_occlusion(
                 let mut max_tan = 0.0f32;
                 for s in 1..=steps {
                     let t = s as f32;
-                    let hs = sample_periodic(heights, width, height, c as f32 + t * dx, r as f32 + t * dy);
+                    let (x, y) = (c as f32 + t * dx, r as f32 + t * dy);
+                    if edges == Edges::Clamped && (x < 0.0 || y < 0.0 || x > (width - 1) as f32 || y > (height - 1) as f32) {
+                        break;
+                    }
+                    let hs = sample_grid(heights, width, height, x, y, edges);
                     max_tan = max_tan.max((hs - h0) / t);
                 }
                 // cos^2(atan m) = 1 / (1 + m^2)
@@ -257,16 +318,17 @@ pub fn horizon_occlusion(
     Ok(out)
 }
 
-/// The shipped derivation: Frankot-Chellappa height (pixels) of `normals`, then
-/// [`horizon_occlusion`] with `params`. Returns `(heights, occlusion)`.
+/// The shipped derivation for maps that do not tile: [`frankot_chellappa_mirrored`] height
+/// (pixels) of `normals`, then [`horizon_occlusion_with`] `params`, clamped at the edges (a
+/// horizon search stops at the map's edge). Returns `(heights, occlusion)`.
 pub fn derive_occlusion(
     width: usize,
     height: usize,
     normals: &[Vec3],
     params: OcclusionParams,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
-    let h = frankot_chellappa(width, height, normals)?;
-    let occ = horizon_occlusion(width, height, &h, params)?;
+    let h = frankot_chellappa_mirrored(width, height, normals)?;
+    let occ = horizon_occlusion_with(width, height, &h, params, Edges::Clamped)?;
     Ok((h, occ))
 }
 

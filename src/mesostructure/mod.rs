@@ -14,7 +14,8 @@ pub mod synthesis;
 pub mod tiling;
 
 pub use derive::{
-    curl_ratio, derive_occlusion, feature_scale_px, frankot_chellappa, horizon_occlusion, image_scale_px,
+    curl_ratio, derive_occlusion, feature_scale_px, frankot_chellappa, frankot_chellappa_mirrored, horizon_occlusion,
+    horizon_occlusion_with, image_scale_px, Edges,
     OcclusionParams, CURL_CUTOFF,
 };
 pub use exemplar::{default_calib_dir, load, read_manifest, Green, Manifest, ManifestEntry, MesoExemplar};
