@@ -22,10 +22,21 @@ fn photo(integ: &Integrator, brdf: &Brdf, ex: &MesoExemplar, x0: i64, y0: i64, w
     render_flat(integ, brdf, w, h, &n, &o).expect("render")
 }
 
-/// One capture of `../shared/data/meso_devset`, synthesised with its true BRDF, measured
-/// against its true master-tile normals (issue 12's targets).
-fn devset_case(dir: &Path, out: Option<&Path>) {
-    use swatch::mesostructure::stats::{angle_deg, distinct_normals, edge_statistic, mean_normal, rms_slope, slope_tv_distance};
+/// What one capture of `../shared/data/meso_devset` needs: its true BRDF, probe, master tile,
+/// true master-tile normals, and the random-crop baseline of issue 12.
+struct DevCase {
+    name: String,
+    brdf: Brdf,
+    px_per_texel: f64,
+    integ: Integrator,
+    tile: RgbImage,
+    truth_n: Vec<glam::Vec3>,
+    exemplar: MesoExemplar,
+    tv_crop: f64,
+}
+
+fn dev_case(dir: &Path) -> DevCase {
+    use swatch::mesostructure::stats::slope_tv_distance;
     let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("?").to_string();
     let spec = swatch::capture::CaptureSpec::load(&dir.join("capture.toml")).expect("capture.toml");
     let ms = spec.mesostructure.expect("[mesostructure]");
@@ -45,56 +56,106 @@ fn devset_case(dir: &Path, out: Option<&Path>) {
     let tile = swatch::mesostructure::crop_master_tile(&photo, ms.master_tile).expect("master tile");
     let truth_img = swatch::io::read_radiance(&dir.join("truth_normal.exr")).expect("truth_normal.exr");
     let truth_n: Vec<glam::Vec3> = truth_img.pixels.iter().map(|&p| glam::Vec3::from(p).normalize_or(glam::Vec3::Z)).collect();
-    let ex = load(&default_calib_dir(), &ms.exemplar).expect("exemplar");
+    let exemplar = load(&default_calib_dir(), &ms.exemplar).expect("exemplar");
     // Baseline: random crops of the right exemplar (1:1), which never look at the photo.
     let mut rng = swatch::synth::SplitMix64(11);
     let (tw, th) = (tile.width, tile.height);
     let crops = 16;
     let mut tv_crop = 0.0;
     for _ in 0..crops {
-        let x0 = (rng.uniform() * (ex.width - tw) as f64) as i64;
-        let y0 = (rng.uniform() * (ex.height - th) as f64) as i64;
-        tv_crop += slope_tv_distance(&ex.window(x0, y0, tw, th).expect("window").0, &truth_n) / crops as f64;
+        let x0 = (rng.uniform() * (exemplar.width - tw) as f64) as i64;
+        let y0 = (rng.uniform() * (exemplar.height - th) as f64) as i64;
+        tv_crop += slope_tv_distance(&exemplar.window(x0, y0, tw, th).expect("window").0, &truth_n) / crops as f64;
     }
+    DevCase { name, brdf, px_per_texel, integ, tile, truth_n, exemplar, tv_crop }
+}
+
+/// Prints issue 12's figures of a synthesised master tile and tileable texture against the truth.
+fn report(c: &DevCase, tile_n: &[glam::Vec3], texture: &[glam::Vec3], rerender: f64, flat: f64, resampled_by: f64) {
+    use swatch::mesostructure::stats::{angle_deg, distinct_normals, edge_statistic, mean_normal, rms_slope, slope_tv_distance};
+    let (tw, th) = (c.tile.width, c.tile.height);
+    let n = (texture.len() as f64).sqrt() as usize;
+    let rms_t = rms_slope(&c.truth_n);
+    println!(
+        "{:<22} TV tile {:.3} texture {:.3} (random crop {:.3}) | RMS slope tile {:.2}x texture {:.2}x (truth {rms_t:.3}) | \
+         tilt tile {:.1} texture {:.1} deg (truth {:.1}) | re-render {rerender:.3} / flat {flat:.3} = {:.2} | \
+         edge tile {:.2} texture {:.2} truth {:.2} | distinct {}/{} | scale {resampled_by:.2} (true {})",
+        c.name,
+        slope_tv_distance(tile_n, &c.truth_n),
+        slope_tv_distance(texture, &c.truth_n),
+        c.tv_crop,
+        rms_slope(tile_n) / rms_t,
+        rms_slope(texture) / rms_t,
+        angle_deg(mean_normal(tile_n), glam::Vec3::Z),
+        angle_deg(mean_normal(texture), glam::Vec3::Z),
+        angle_deg(mean_normal(&c.truth_n), glam::Vec3::Z),
+        rerender / flat,
+        edge_statistic(tw, th, tile_n),
+        edge_statistic(n, n, texture),
+        edge_statistic(tw, th, &c.truth_n),
+        distinct_normals(texture),
+        texture.len(),
+        c.px_per_texel,
+    );
+}
+
+/// One capture synthesised with its true BRDF (the synthesis alone).
+fn devset_case(dir: &Path, out: Option<&Path>) {
+    let c = dev_case(dir);
     let t = Instant::now();
-    let m = synthesize(&tile, &brdf, &integ, &ex, &SynthesisSettings::default()).expect("synthesis");
+    let m = synthesize(&c.tile, &c.brdf, &c.integ, &c.exemplar, &SynthesisSettings::default()).expect("synthesis");
     let secs = t.elapsed().as_secs_f64();
     let q = &m.quality;
-    let n = m.large.size;
-    let rms_t = rms_slope(&truth_n);
+    report(&c, &m.tile_normals, &m.large.normals, q.rerender_error.into(), q.flat_baseline_error.into(), q.scale.factor.into());
+    let tm = &m.timings;
     println!(
-        "{name:<24} TV tile {:.3} texture {:.3} (random crop {tv_crop:.3}); RMS slope tile {:.2}x texture {:.2}x truth ({rms_t:.3}); \
-         mean normal tilt tile {:.1} texture {:.1} deg (truth {:.1}); re-render {:.3} flat {:.3} (ratio {:.2}); \
-         edge p99/mean texture {:.2} tile {:.2} truth {:.2}; distinct normals {}/{}; resampled by {:.2} (true {px_per_texel}), texture-vs-tile TV {:.3}; {secs:.2} s (source {:.2}, match {:.2}, texture {:.2}, quality {:.2})",
-        slope_tv_distance(&m.tile_normals, &truth_n),
-        slope_tv_distance(&m.large.normals, &truth_n),
-        rms_slope(&m.tile_normals) / rms_t,
-        rms_slope(&m.large.normals) / rms_t,
-        angle_deg(mean_normal(&m.tile_normals), glam::Vec3::Z),
-        angle_deg(mean_normal(&m.large.normals), glam::Vec3::Z),
-        angle_deg(mean_normal(&truth_n), glam::Vec3::Z),
-        q.rerender_error,
-        q.flat_baseline_error,
-        q.rerender_error / q.flat_baseline_error,
-        edge_statistic(n, n, &m.large.normals),
-        edge_statistic(tw, th, &m.tile_normals),
-        edge_statistic(tw, th, &truth_n),
-        distinct_normals(&m.large.normals),
-        n * n,
-        q.scale.factor,
-        q.texture_tv_distance,
-        m.timings.source_ms / 1e3,
-        m.timings.matching_ms / 1e3,
-        m.timings.large_ms / 1e3,
-        m.timings.quality_ms / 1e3,
+        "{:<22} {secs:.2} s (source + scale {:.2}, matching {:.2}, texture {:.2}, quality {:.2}); texture-vs-tile TV {:.3}",
+        "",
+        tm.source_ms / 1e3,
+        tm.matching_ms / 1e3,
+        tm.large_ms / 1e3,
+        tm.quality_ms / 1e3,
+        q.texture_tv_distance
     );
     for w in &m.warnings {
         println!("  warning: {w}");
     }
     if let Some(out) = out {
-        let d = out.join(&name);
+        let d = out.join(&c.name);
         std::fs::create_dir_all(&d).expect("output folder");
-        swatch::mesostructure::write_mesostructure(&d, &m, &brdf, &integ).expect("package files");
+        swatch::mesostructure::write_mesostructure(&d, &m, &c.brdf, &c.integ).expect("package files");
+    }
+}
+
+/// One capture through the whole pipeline (`swatch process`: estimated BRDF), its package's
+/// `master_normal.exr` and `normal.exr` measured against the truth, and the estimate's m.
+fn devset_pipeline_case(dir: &Path, out: &Path) {
+    let c = dev_case(dir);
+    let t = Instant::now();
+    let r = swatch::process::process_capture(dir, &out.join(&c.name), &swatch::process::ProcessSettings::default()).expect("process");
+    let secs = t.elapsed().as_secs_f64();
+    let read = |f: &str| -> Vec<glam::Vec3> {
+        swatch::io::read_radiance(&r.package.join(f)).expect(f).pixels.iter().map(|&p| glam::Vec3::from(p)).collect()
+    };
+    let material: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(r.package.join("material.json")).expect("material.json")).expect("json");
+    let q = &material["mesostructure"]["quality"];
+    let g = |k: &str| q[k].as_f64().unwrap_or(f64::NAN);
+    report(&c, &read("master_normal.exr"), &read("normal.exr"), g("rerender_error"), g("flat_baseline_error"), g("exemplar_resampled_by"));
+    let b = &r.brdf;
+    println!(
+        "{:<22} estimated m {:.4} (truth {:.3}, {:+.0} %), rho_s {:.4} (truth {:.3}), rho_d {:.3?} (truth {:.3?}); process {secs:.1} s",
+        "",
+        b.roughness,
+        c.brdf.roughness,
+        100.0 * (b.roughness / c.brdf.roughness - 1.0),
+        b.specular_albedo,
+        c.brdf.specular_albedo,
+        b.diffuse_albedo,
+        c.brdf.diffuse_albedo
+    );
+    for w in r.warnings.iter().filter(|w| w.starts_with("mesostructure")) {
+        println!("  warning: {w}");
     }
 }
 
@@ -102,13 +163,21 @@ fn main() {
     let filter = std::env::args().nth(1).filter(|a| !a.starts_with('-'));
     let out = std::env::var_os("MESO_OUT").map(std::path::PathBuf::from);
     let devset = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/meso_devset");
-    if filter.as_deref().is_none_or(|f| "devset".contains(f)) {
+    if filter.as_deref().is_none_or(|f| "devset-pipeline".contains(f)) {
         if devset.is_dir() {
             let mut dirs: Vec<_> = std::fs::read_dir(&devset).expect("meso_devset").flatten().map(|e| e.path()).filter(|p| p.join("capture.toml").is_file()).collect();
             dirs.sort();
-            println!("meso_devset (true BRDF of truth.json; targets: TV <= random crop, RMS slope within 10 %, tilt < 2 deg, re-render < 0.5 flat, <= 3 s)");
+            println!("meso_devset, synthesis with the true BRDF of truth.json (targets: TV <= random crop, RMS slope within 10 %, tilt < 2 deg, re-render < 0.5 flat, <= 3 s)");
             for d in &dirs {
                 devset_case(d, out.as_deref());
+            }
+            if filter.as_deref() == Some("devset-pipeline") {
+                let tmp = std::env::temp_dir().join(format!("swatch-meso-devset-{}", std::process::id()));
+                let out_dir = out.clone().unwrap_or(tmp);
+                println!("meso_devset through swatch process (estimated BRDF; packages in {})", out_dir.display());
+                for d in &dirs {
+                    devset_pipeline_case(d, &out_dir);
+                }
             }
         } else {
             println!("skipping the meso_devset cases: {} is absent", devset.display());
