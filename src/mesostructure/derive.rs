@@ -171,24 +171,24 @@ pub fn feature_scale_px(width: usize, height: usize, normals: &[Vec3]) -> Result
     let (p, q) = slopes(normals);
     let sp = to_spectrum(&p, width, height);
     let sq = to_spectrum(&q, width, height);
-    let (power, weighted) = spectral_moments(width, height, |i| sp[i].norm_sqr() + sq[i].norm_sqr());
+    let (power, weighted) = spectral_moments(width, height, f64::INFINITY, |i| sp[i].norm_sqr() + sq[i].norm_sqr());
     if weighted == 0.0 {
         return Err(Error::Usage("feature_scale_px: the normal map is flat".into()));
     }
     Ok((power / weighted) as f32)
 }
 
-/// Sums over the non-zero frequencies of a `width x height` spectrum of `energy(i)` (bin `i`,
-/// row-major) and of `energy(i) * |f|` (f in cycles per pixel): the power and its
-/// frequency-weighted sum, whose ratio is a mean wavelength in pixels.
-fn spectral_moments(width: usize, height: usize, energy: impl Fn(usize) -> f64) -> (f64, f64) {
+/// Sums over the non-zero frequencies up to `cutoff` (cycles per pixel, radially) of a
+/// `width x height` spectrum of `energy(i)` (bin `i`, row-major) and of `energy(i) * |f|`: the
+/// power and its frequency-weighted sum, whose ratio is a mean wavelength in pixels.
+fn spectral_moments(width: usize, height: usize, cutoff: f64, energy: impl Fn(usize) -> f64) -> (f64, f64) {
     let (mut power, mut weighted) = (0.0f64, 0.0f64);
     for r in 0..height {
         let fy = omega(r, height) / std::f64::consts::TAU;
         for c in 0..width {
             let fx = omega(c, width) / std::f64::consts::TAU;
             let f = (fx * fx + fy * fy).sqrt();
-            if f > 0.0 {
+            if f > 0.0 && f <= cutoff {
                 let e = energy(r * width + c);
                 power += e;
                 weighted += e * f;
@@ -353,19 +353,7 @@ pub fn band_limited_scale_px(width: usize, height: usize, values: &[f32], cutoff
         .map(|(i, &v)| (f64::from(v) - mean) * hann(i % width, width) * hann(i / width, height))
         .collect();
     let s = to_spectrum(&windowed, width, height);
-    let (mut power, mut weighted) = (0.0f64, 0.0f64);
-    for r in 0..height {
-        let fy = omega(r, height) / std::f64::consts::TAU;
-        for c in 0..width {
-            let fx = omega(c, width) / std::f64::consts::TAU;
-            let f = (fx * fx + fy * fy).sqrt();
-            if f > 0.0 && f <= cutoff {
-                let e = s[r * width + c].norm_sqr();
-                power += e;
-                weighted += e * f;
-            }
-        }
-    }
+    let (power, weighted) = spectral_moments(width, height, cutoff, |i| s[i].norm_sqr());
     if !(weighted > 0.0 && weighted.is_finite()) {
         return Err(Error::Usage("image_scale_px: the image is uniform".into()));
     }

@@ -1,6 +1,8 @@
 //! Master-tile synthesis (paper section 4): for every pixel of the photographed master tile
 //! (flat, front-facing, strong highlight), in scanline order, find the source-tile pixel whose
-//! neighbourhood matches best and copy the normal and specular occlusion that shaded it.
+//! neighbourhood matches best and copy the exemplar's tangent-space normal and specular
+//! occlusion there. Before matching, the exemplar is resampled to the photo's measured feature
+//! scale ([`estimate_scale`]); after it, one voting step blends the copied pieces ([`vote`]).
 //!
 //! **Matching space.** Photo and source are linear radiance from the same probe, so they are
 //! compared directly, after tone compression `c(v) = ln(1 + v / s)` per channel with `s` the
@@ -21,16 +23,15 @@
 //! as PatchMatch propagation) and a PatchMatch random search around the best. Measured against
 //! the exact [`Search::Exhaustive`] (OpenCV `matchTemplate`, `TM_SQDIFF`, two calls per pixel:
 //! appearance, then weight-masked causal normals) it reaches the same quality at a small
-//! fraction of the time. `benches/mesostructure.rs`, 32x32 master tile, 256x256 source, this
-//! 2-core machine: 15x15 re-render error 0.43 vs 0.42 exhaustive, 3x3 0.14 vs 0.14, at
-//! 10-20k vs 46-66 master pixels per second (128x128 at 15x15: about 0.8-1.6 s against an
-//! extrapolated 4-6 min exhaustive).
+//! fraction of the time (measured with the earlier sphere source, `benches/mesostructure.rs`,
+//! 32x32 master tile, 256x256 source, this 2-core machine: 15x15 re-render error 0.43 vs 0.42
+//! exhaustive, 3x3 0.14 vs 0.14, at 10-20k vs 46-66 master pixels per second).
 //!
-//! **What is copied.** The camera-frame normal that shaded the source pixel. The master tile
-//! is front-facing, so its tangent space is the camera frame ([`super::source`] convention):
-//! this normal re-renders the master tile as the source pixel looked. (The sphere's own tilt
-//! across the crop, at most `asin(size / (sqrt 2 r))`, comes with it; the default sphere is
-//! large to keep that small.)
+//! **What is copied.** The exemplar's own tangent-space normal and occlusion at the matched
+//! position (as the paper does). The source is the exemplar rendered as a flat front-facing
+//! patch ([`super::source`]), so this normal is also the one that shaded the source pixel, and
+//! on the front-facing master tile tangent space is the camera frame: it re-renders the master
+//! tile as the source pixel looked, with no tilt from where a sphere shows the highlight.
 
 use std::num::NonZero;
 use std::time::Instant;
@@ -44,7 +45,7 @@ use super::derive::{band_limited_scale_px, feature_scale_px, image_scale_px};
 use super::exemplar::MesoExemplar;
 use super::source::{locate_highlight, render_flat, render_flat_source, ShadingTable, SourceTile};
 use super::stats::{edge_statistic, slope_tv_distance};
-use super::tiling::{synthesize_tileable, TileableTexture, TilingSettings};
+use super::tiling::{synthesize_tileable, vote, SourceMaps, TileableTexture, TilingSettings};
 use crate::brdf::Brdf;
 use crate::cv;
 use crate::error::{Error, Result};
@@ -118,7 +119,8 @@ pub struct SynthesisSettings {
     pub source_size: usize,
     /// Resample the exemplar to the master tile's measured feature scale ([`estimate_scale`]).
     pub resample: bool,
-    /// Blend overlapping copied pieces ([`vote`]) in the master tile and the tileable texture.
+    /// Blend overlapping copied pieces (one texture-optimisation vote) in the master tile and
+    /// the tileable texture.
     pub blend: bool,
     /// Weight of the causal normals relative to the appearance (1 = equal spread).
     pub normal_weight: f32,
@@ -634,49 +636,6 @@ pub fn estimate_scale(
     Ok(ScaleEstimate { factor: k.clamp(1.0 / MAX_RESAMPLE, MAX_RESAMPLE), measured: k, photo_scale_px, exemplar_scale_px })
 }
 
-/// Half-width of the blending of [`vote`], pixels.
-const VOTE_RADIUS: i64 = 2;
-/// Gaussian standard deviation of the blending weights of [`vote`], pixels.
-const VOTE_SIGMA: f32 = 1.2;
-
-/// Texture-optimisation blending (Kwatra et al. 2005, one voting step): every target pixel p
-/// becomes the Gaussian-weighted mean of what the matches of its neighbours p + o say about it
-/// (source pixel `chosen(p + o) - o`), over `|o| <= VOTE_RADIUS` inside the target and the
-/// source. Where neighbouring matches are coherent (the same shift) this is the plain copy;
-/// across a seam between two copied pieces it blends them, so no staircase edge remains.
-/// Normals are renormalised.
-fn vote(chosen: &[(i64, i64)], tw: usize, th: usize, sw: usize, sh: usize, normals: &[Vec3], occlusion: &[f32]) -> (Vec<Vec3>, Vec<f32>) {
-    let mut out_n = Vec::with_capacity(tw * th);
-    let mut out_o = Vec::with_capacity(tw * th);
-    for py in 0..th as i64 {
-        for px in 0..tw as i64 {
-            let (mut n, mut o, mut wsum) = (Vec3::ZERO, 0.0f32, 0.0f32);
-            for dy in -VOTE_RADIUS..=VOTE_RADIUS {
-                for dx in -VOTE_RADIUS..=VOTE_RADIUS {
-                    let (nx, ny) = (px + dx, py + dy);
-                    if nx < 0 || ny < 0 || nx >= tw as i64 || ny >= th as i64 {
-                        continue;
-                    }
-                    let (qx, qy) = chosen[(ny * tw as i64 + nx) as usize];
-                    let (sx, sy) = (qx - dx, qy - dy);
-                    if sx < 0 || sy < 0 || sx >= sw as i64 || sy >= sh as i64 {
-                        continue;
-                    }
-                    let w = (-((dx * dx + dy * dy) as f32) / (2.0 * VOTE_SIGMA * VOTE_SIGMA)).exp();
-                    let q = (sy * sw as i64 + sx) as usize;
-                    n += w * normals[q];
-                    o += w * occlusion[q];
-                    wsum += w;
-                }
-            }
-            // The pixel's own match always votes (o = 0), so wsum > 0.
-            out_n.push(n.normalize_or(Vec3::Z));
-            out_o.push((o / wsum.max(1e-12)).clamp(0.0, 1.0));
-        }
-    }
-    (out_n, out_o)
-}
-
 /// Synthesises the master tile's normals and specular occlusion from `exemplar` (paper section
 /// 4), then a larger tileable texture from them, with quality figures and warnings.
 /// `master_tile` is linear radiance in the probe's units (see [`crop_master_tile`]).
@@ -783,7 +742,7 @@ pub fn synthesize(
     };
     let chosen_xy: Vec<(i64, i64)> = chosen.iter().map(|&q| ((q % ss) as i64, (q / ss) as i64)).collect();
     let (tile_normals, tile_occlusion) = if settings.blend {
-        vote(&chosen_xy, tw, th, ss, ss, &source.normals, &source.occlusion)
+        vote(&chosen_xy, tw, th, false, SourceMaps { width: ss, height: ss, normals: &source.normals, occlusion: &source.occlusion })
     } else {
         (chosen.iter().map(|&q| source.normals[q]).collect(), chosen.iter().map(|&q| source.occlusion[q]).collect())
     };

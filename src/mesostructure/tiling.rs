@@ -176,7 +176,7 @@ pub fn synthesize_tileable(
     }
     let src = |&(x, y): &(i64, i64)| (y * wi + x) as usize;
     let (normals_out, occlusion_out) = if settings.blend {
-        vote_torus(&nnf, n, w, h, normals, occlusion)
+        vote(&nnf, n, n, true, SourceMaps { width: w, height: h, normals, occlusion })
     } else {
         (nnf.iter().map(|q| normals[src(q)]).collect(), nnf.iter().map(|q| occlusion[src(q)]).collect())
     };
@@ -203,35 +203,57 @@ pub fn without_mean_slope(normals: &[Vec3]) -> Vec<Vec3> {
         .collect()
 }
 
-/// Half-width and Gaussian standard deviation (pixels) of the blending of [`vote_torus`].
+/// The maps a correspondence points into: `width x height`, row-major.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct SourceMaps<'a> {
+    pub width: usize,
+    pub height: usize,
+    pub normals: &'a [Vec3],
+    pub occlusion: &'a [f32],
+}
+
+/// Half-width and Gaussian standard deviation (pixels) of the blending of [`vote`].
 const VOTE_RADIUS: i64 = 2;
 const VOTE_SIGMA: f32 = 1.2;
 
-/// One texture-optimisation voting step on the torus: output pixel p is the Gaussian-weighted
-/// mean of the master pixels `nnf(p + o) - o` its neighbours' matches assign to it (offsets
-/// wrap round the torus; master pixels outside the tile do not vote). Coherent regions are
-/// copied unchanged; seams between pieces are blended. Normals renormalised.
-fn vote_torus(nnf: &[(i64, i64)], n: usize, w: usize, h: usize, normals: &[Vec3], occlusion: &[f32]) -> (Vec<Vec3>, Vec<f32>) {
-    let ni = n as i64;
-    let mut out_n = Vec::with_capacity(n * n);
-    let mut out_o = Vec::with_capacity(n * n);
-    for py in 0..ni {
-        for px in 0..ni {
+/// Texture-optimisation blending (Kwatra et al. 2005, one voting step): target pixel p of the
+/// `tw x th` correspondence `nnf` (source positions in an `sw x sh` map of `normals` and
+/// `occlusion`) becomes the Gaussian-weighted mean of what its neighbours' matches say about it
+/// (source pixel `nnf(p + o) - o`, `|o| <= VOTE_RADIUS`; offsets wrap round the target when
+/// `torus`, else stop at its edge; source pixels outside the map do not vote). Where
+/// neighbouring matches are coherent this is the plain copy; across a seam between two copied
+/// pieces it blends them, so no staircase edge remains. Normals renormalised.
+pub(crate) fn vote(nnf: &[(i64, i64)], tw: usize, th: usize, torus: bool, source: SourceMaps<'_>) -> (Vec<Vec3>, Vec<f32>) {
+    let SourceMaps { width: sw, height: sh, normals, occlusion } = source;
+    let (twi, thi) = (tw as i64, th as i64);
+    let mut out_n = Vec::with_capacity(tw * th);
+    let mut out_o = Vec::with_capacity(tw * th);
+    for py in 0..thi {
+        for px in 0..twi {
             let (mut acc, mut occ, mut wsum) = (Vec3::ZERO, 0.0f32, 0.0f32);
             for dy in -VOTE_RADIUS..=VOTE_RADIUS {
                 for dx in -VOTE_RADIUS..=VOTE_RADIUS {
-                    let (qx, qy) = nnf[((py + dy).rem_euclid(ni) * ni + (px + dx).rem_euclid(ni)) as usize];
+                    let (nx, ny) = if torus {
+                        ((px + dx).rem_euclid(twi), (py + dy).rem_euclid(thi))
+                    } else {
+                        (px + dx, py + dy)
+                    };
+                    if nx < 0 || ny < 0 || nx >= twi || ny >= thi {
+                        continue;
+                    }
+                    let (qx, qy) = nnf[(ny * twi + nx) as usize];
                     let (sx, sy) = (qx - dx, qy - dy);
-                    if sx < 0 || sy < 0 || sx >= w as i64 || sy >= h as i64 {
+                    if sx < 0 || sy < 0 || sx >= sw as i64 || sy >= sh as i64 {
                         continue;
                     }
                     let wt = (-((dx * dx + dy * dy) as f32) / (2.0 * VOTE_SIGMA * VOTE_SIGMA)).exp();
-                    let k = (sy * w as i64 + sx) as usize;
+                    let k = (sy * sw as i64 + sx) as usize;
                     acc += wt * normals[k];
                     occ += wt * occlusion[k];
                     wsum += wt;
                 }
             }
+            // The pixel's own match always votes (o = 0), so wsum > 0.
             out_n.push(acc.normalize_or(Vec3::Z));
             out_o.push((occ / wsum.max(1e-12)).clamp(0.0, 1.0));
         }
