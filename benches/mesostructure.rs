@@ -144,7 +144,7 @@ fn devset_pipeline_case(dir: &Path, out: &Path) {
     report(&c, &read("master_normal.exr"), &read("normal.exr"), g("rerender_error"), g("flat_baseline_error"), g("exemplar_resampled_by"));
     let b = &r.brdf;
     println!(
-        "{:<22} estimated m {:.4} (truth {:.3}, {:+.0} %), rho_s {:.4} (truth {:.3}), rho_d {:.3?} (truth {:.3?}); process {secs:.1} s",
+        "{:<22} estimated (apparent) m {:.4} (truth {:.3}, {:+.0} %), rho_s {:.4} (truth {:.3}), rho_d {:.3?} (truth {:.3?}); process {secs:.1} s",
         "",
         b.roughness,
         c.brdf.roughness,
@@ -157,6 +157,17 @@ fn devset_pipeline_case(dir: &Path, out: &Path) {
     for w in r.warnings.iter().filter(|w| w.starts_with("mesostructure")) {
         println!("  warning: {w}");
     }
+    // Issue 12 point 5: the microfacet BRDF fitted with the mesostructure (the package's
+    // normal maps were synthesised with it).
+    let jb = &material["mesostructure"]["brdf"];
+    let jm = jb["roughness_microfacet"].as_f64().unwrap_or(f64::NAN);
+    let js = jb["specular_albedo_microfacet"].as_f64().unwrap_or(f64::NAN);
+    println!(
+        "{:<22} microfacet m {jm:.4} ({:+.0} %), rho_s {js:.4} (truth {:.3}) fitted with the mesostructure",
+        "",
+        100.0 * (jm / f64::from(c.brdf.roughness) - 1.0),
+        c.brdf.specular_albedo
+    );
 }
 
 fn main() {

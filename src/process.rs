@@ -408,14 +408,15 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     timings.insert("estimate".to_string(), ms_since(t));
 
     // 7. Mesostructure, only when the capture asks for it.
-    let meso: Option<Mesostructure> = match (&spec.mesostructure, &master_tile) {
+    let meso: Option<(Mesostructure, Option<crate::brdf::Brdf>)> = match (&spec.mesostructure, &master_tile) {
         (Some(ms), Some(tile)) => {
             let t = Instant::now();
             let exemplar = mesostructure::load(&settings.calib_dir, &ms.exemplar).stage("mesostructure")?;
-            let m = mesostructure::synthesize(tile, &est.brdf, &integrator, &exemplar, &settings.synthesis).stage("mesostructure")?;
+            let (m, micro) = mesostructure::joint::synthesize_jointly(tile, &est.brdf, &integrator, &exemplar, &settings.synthesis)
+                .stage("mesostructure")?;
             warnings.extend(m.warnings.iter().map(|w| format!("mesostructure: {w}")));
             timings.insert("mesostructure".to_string(), ms_since(t));
-            Some(m)
+            Some((m, micro))
         }
         _ => None,
     };
@@ -442,7 +443,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
             }),
         );
         map.insert("estimate_steps_ms".into(), serde_json::to_value(&est.timings_ms).unwrap_or(Value::Null));
-        map.insert("mesostructure".into(), mesostructure_json(meso.as_ref()));
+        map.insert("mesostructure".into(), mesostructure_json(meso.as_ref(), &est.brdf));
     }
     package::write_package(dest, |dir| {
         package::write_json(dir, "material.json", &value)?;
@@ -450,7 +451,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
         io::write_exr(&dir.join("exemplar_hdr.exr"), &prepared.image)?;
         io::write_exr(&dir.join("probe_hdr.exr"), &probe.image)?;
         match &meso {
-            Some(m) => mesostructure::write_mesostructure(dir, m, &est.brdf, &integrator),
+            Some((m, micro)) => mesostructure::write_mesostructure(dir, m, micro.as_ref().unwrap_or(&est.brdf), &integrator),
             None => Ok(()),
         }
     })
@@ -459,9 +460,10 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     Ok(ProcessReport { name: name.to_string(), package: dest.to_path_buf(), brdf: est.brdf, uncertainty: est.uncertainty.clone(), white_balance, warnings: all_warnings, timings_ms: timings })
 }
 
-/// The `mesostructure` block of material.json: what was synthesised and how well, or why not.
-fn mesostructure_json(m: Option<&Mesostructure>) -> Value {
-    let Some(m) = m else {
+/// The `mesostructure` block of material.json: what was synthesised and how well, or why not;
+/// with the joint fit, the microfacet BRDF beside the estimator's apparent one (`apparent`).
+fn mesostructure_json(m: Option<&(Mesostructure, Option<crate::brdf::Brdf>)>, apparent: &crate::brdf::Brdf) -> Value {
+    let Some((m, micro)) = m else {
         return json!({"skipped": "no [mesostructure] in capture.toml: BRDF only, no normal or specular-occlusion maps"});
     };
     let q = &m.quality;
@@ -486,6 +488,20 @@ fn mesostructure_json(m: Option<&Mesostructure>) -> Value {
             "edge_statistic": {"master_tile": q.edges.tile, "texture": q.edges.texture, "exemplar": q.edges.exemplar},
         },
         "master_tile_files": ["master_normal.exr", "master_normal.png", "master_specular_occlusion.exr"],
+        "brdf": match micro {
+            Some(b) => json!({
+                "roughness_apparent": apparent.roughness,
+                "specular_albedo_apparent": apparent.specular_albedo,
+                "roughness_microfacet": b.roughness,
+                "specular_albedo_microfacet": b.specular_albedo,
+                "method": "m and rho_s fitted on the master tile with the resampled exemplar's normals (quantiles of ln(1 + v / median) luminance); rho_d the estimator's",
+                "used_by": "brdf (top level), sphere.exr and preview.png: the apparent BRDF, for a surface rendered without normal maps; normal.exr, master_normal.exr, specular_occlusion.exr and mesostructure_preview.png: the microfacet BRDF, for rendering with the normal map",
+            }),
+            None => json!({
+                "roughness_apparent": apparent.roughness,
+                "used_by": "joint fit off: the normal maps were synthesised with the apparent BRDF (top level)",
+            }),
+        },
         "timings_ms": {
             "source": m.timings.source_ms,
             "matching": m.timings.matching_ms,

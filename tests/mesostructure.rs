@@ -797,6 +797,28 @@ mod synthesis {
     }
 
     #[test]
+    fn the_microfacet_brdf_is_fitted_with_the_mesostructure() {
+        // A flat patch of leather_grain photographed with m = 0.06, rho_s = 0.08: a smooth-surface
+        // fit would read a wider lobe; with the exemplar's normals the fit finds the microfacet
+        // values back, starting from a wrong BRDF.
+        let integ = integrator();
+        let ex = exemplar("leather_grain");
+        let truth = Brdf { specular_albedo: 0.08, roughness: 0.06, ..BRDF };
+        let (w, h) = (128, 128);
+        let (tn, to) = ex.window(200, 150, w, h).unwrap();
+        let mut tile = render_flat(&integ, &truth, w, h, &tn, &to).unwrap();
+        swatch::synth::add_shot_noise(&mut tile, &swatch::image::Mask::filled(w, h, true), 2000.0, 5);
+        let start = Brdf { specular_albedo: 0.02, roughness: 0.15, ..BRDF };
+        let fit = swatch::mesostructure::joint::fit_microfacet_brdf(&tile, &start, &integ, &ex).unwrap();
+        eprintln!("fitted m {:.4} (truth 0.06), rho_s {:.4} (truth 0.08)", fit.brdf.roughness, fit.brdf.specular_albedo);
+        assert!((fit.brdf.roughness / 0.06 - 1.0).abs() < 0.2, "m {}", fit.brdf.roughness);
+        assert!((fit.brdf.specular_albedo / 0.08 - 1.0).abs() < 0.25, "rho_s {}", fit.brdf.specular_albedo);
+        assert_eq!(fit.brdf.diffuse_albedo, start.diffuse_albedo);
+        assert!(fit.losses.iter().all(|l| l.2.is_finite() && l.2 >= 0.0));
+        assert!(swatch::mesostructure::joint::fit_microfacet_brdf(&RgbImage::new(8, 8), &start, &integ, &ex).is_err());
+    }
+
+    #[test]
     fn a_mismatched_exemplar_is_reported() {
         let integ = integrator();
         let fine = exemplar("fine_grain");

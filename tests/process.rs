@@ -376,6 +376,11 @@ fn mesostructure_is_synthesised_only_when_the_capture_asks_for_it() {
     println!("mesostructure: {meso}");
     assert_eq!(meso["exemplar"], "leather_pebble");
     assert!(meso["quality"]["rerender_error"].as_f64().is_some_and(f64::is_finite));
+    // Both roughnesses, and which exports use which (issue 12 point 5).
+    let top_m = m["brdf"]["roughness"].as_f64().expect("roughness");
+    assert!(meso["brdf"]["roughness_apparent"].as_f64().is_some_and(|a| (a - top_m).abs() < 1e-6), "{}", meso["brdf"]);
+    assert!(meso["brdf"]["roughness_microfacet"].as_f64().is_some_and(|m| (0.005..=0.3).contains(&m)));
+    assert!(meso["brdf"]["used_by"].as_str().is_some());
     assert!(m["timings_ms"]["mesostructure"].as_f64().is_some());
     // The exemplar photo is a smooth ellipsoid: a pebbled-leather exemplar does not fit it, and
     // the package must say so rather than pass silently.

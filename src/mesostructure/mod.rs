@@ -7,6 +7,7 @@
 
 pub mod derive;
 pub mod exemplar;
+pub mod joint;
 pub mod output;
 pub mod source;
 pub mod stats;

@@ -122,6 +122,9 @@ pub struct SynthesisSettings {
     /// Blend overlapping copied pieces (one texture-optimisation vote) in the master tile and
     /// the tileable texture.
     pub blend: bool,
+    /// Fit the microfacet roughness and specular albedo with the mesostructure and synthesise
+    /// again with them (`super::joint::synthesize_jointly`; [`synthesize`] ignores it).
+    pub joint_brdf: bool,
     /// Weight of the causal normals relative to the appearance (1 = equal spread).
     pub normal_weight: f32,
     /// Nearest PCA neighbours evaluated per pixel by [`Search::PatchMatch`]; 0 picks 16 for
@@ -142,6 +145,7 @@ impl Default for SynthesisSettings {
             source_size: 256,
             resample: true,
             blend: true,
+            joint_brdf: true,
             normal_weight: 1.0,
             candidates: 0,
             large_size: 256,
