@@ -121,6 +121,14 @@ pub fn synthesize_jointly(
     let resampled = exemplar.resampled(first.quality.scale.factor)?;
     let fit = fit_microfacet_brdf(master_tile, brdf, integrator, &resampled)?;
     let mut m = synthesize(master_tile, &fit.brdf, integrator, exemplar, settings)?;
+    let (lo, hi) = (ROUGHNESS_GRID[0], ROUGHNESS_GRID[ROUGHNESS_GRID.len() - 1]);
+    if fit.brdf.roughness <= lo || fit.brdf.roughness >= hi {
+        m.warnings.push(format!(
+            "the microfacet roughness fitted with exemplar '{}' stopped at the end of its range (m = {:.3}, range {lo}..{hi}; \
+             the estimator's apparent m is {:.3}): the exemplar's slopes may not be the photo's",
+            exemplar.name, fit.brdf.roughness, brdf.roughness
+        ));
+    }
     m.timings.source_ms += first.timings.source_ms;
     m.timings.matching_ms += first.timings.matching_ms;
     m.timings.large_ms += first.timings.large_ms;
