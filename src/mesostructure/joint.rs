@@ -49,7 +49,7 @@ pub fn fit_microfacet_brdf(master_tile: &RgbImage, brdf: &Brdf, integrator: &Int
     }
     lum.sort_by(f32::total_cmp);
     let s = lum[lum.len() / 2];
-    if !(s > 0.0) {
+    if s.is_nan() || s <= 0.0 {
         return Err(Error::Usage("joint BRDF fit: the master tile is black".into()));
     }
     let c = |v: f32| (v.max(0.0) / s).ln_1p();
