@@ -115,6 +115,68 @@ fn occlusion_is_one_when_flat_and_lower_in_a_pit() {
 }
 
 #[test]
+fn mirrored_integration_recovers_a_height_field_that_does_not_tile() {
+    // A tilted plane plus an off-centre bump: not periodic (opposite edges differ by 0.15 * 64 px).
+    let (w, h) = (64usize, 48usize);
+    let height_at = |c: f32, r: f32| 0.15 * c - 0.05 * r + 3.0 * (-((c - 20.0).powi(2) + (r - 30.0).powi(2)) / 50.0).exp();
+    let mut truth = Vec::with_capacity(w * h);
+    let mut normals = Vec::with_capacity(w * h);
+    for r in 0..h {
+        for c in 0..w {
+            let (cf, rf) = (c as f32, r as f32);
+            truth.push(height_at(cf, rf));
+            let e = 1e-2;
+            let hx = (height_at(cf + e, rf) - height_at(cf - e, rf)) / (2.0 * e);
+            let hy = (height_at(cf, rf + e) - height_at(cf, rf - e)) / (2.0 * e);
+            normals.push(Vec3::new(-hx, hy, 1.0).normalize());
+        }
+    }
+    let mean = truth.iter().sum::<f32>() / truth.len() as f32;
+    let got = swatch::mesostructure::frankot_chellappa_mirrored(w, h, &normals).unwrap();
+    let rms = |a: &[f32]| (a.iter().zip(&truth).map(|(g, t)| (g - (t - mean)).powi(2)).sum::<f32>() / a.len() as f32).sqrt();
+    let periodic = frankot_chellappa(w, h, &normals).unwrap();
+    let (e_mirror, e_periodic) = (rms(&got), rms(&periodic));
+    eprintln!("height RMS error: mirrored {e_mirror:.3} px, periodic {e_periodic:.3} px (range {:.1} px)", 0.15 * 64.0);
+    // Exact up to the discretisation of the kinks at the mirrors; the periodic solution cannot
+    // hold the ramp at all.
+    assert!(e_mirror < 0.15, "mirrored integration off by {e_mirror} px");
+    assert!(e_periodic > 5.0 * e_mirror, "periodic {e_periodic} vs mirrored {e_mirror}");
+}
+
+#[test]
+fn occlusion_never_reads_across_the_map_edge() {
+    // A tall ridge hugging the right edge: a periodic horizon search from the left edge sees
+    // it round the wrap; the shipped (clamped) derivation must not.
+    let (w, h) = (48usize, 32usize);
+    let params = OcclusionParams { radius_px: 8.0, directions: 16 };
+    let ridge = |c: usize| if c >= w - 3 { 6.0f32 } else { 0.0 };
+    let heights: Vec<f32> = (0..w * h).map(|i| ridge(i % w)).collect();
+    let periodic = horizon_occlusion(w, h, &heights, params).unwrap();
+    let clamped = swatch::mesostructure::horizon_occlusion_with(w, h, &heights, params, swatch::mesostructure::Edges::Clamped).unwrap();
+    let left_edge = |o: &[f32]| (0..h).map(|r| o[r * w]).fold(1.0f32, f32::min);
+    eprintln!("left-edge occlusion: periodic {:.3}, clamped {:.3}", left_edge(&periodic), left_edge(&clamped));
+    assert!(left_edge(&periodic) < 0.9, "the test cannot tell: periodic search sees no ridge");
+    assert!(left_edge(&clamped) > 0.999, "clamped search read across the edge: {}", left_edge(&clamped));
+    // Through the shipped derivation, from normals: left-edge occlusion is the same with and
+    // without the ridge at the right edge.
+    let bump = |c: usize| 8.0 * (-((c as f32 - (w as f32 - 2.0)).powi(2)) / 2.0).exp();
+    let normals: Vec<Vec3> = (0..w * h)
+        .map(|i| {
+            let c = i % w;
+            let hx = (bump(c + 1) - bump(c.saturating_sub(1))) / 2.0;
+            Vec3::new(-hx, 0.0, 1.0).normalize()
+        })
+        .collect();
+    let (_, with) = derive_occlusion(w, h, &normals, params).unwrap();
+    let (_, without) = derive_occlusion(w, h, &vec![Vec3::Z; w * h], params).unwrap();
+    for r in 0..h {
+        for c in 0..4 {
+            assert!((with[r * w + c] - without[r * w + c]).abs() < 1e-3, "({c}, {r}): {} vs {}", with[r * w + c], without[r * w + c]);
+        }
+    }
+}
+
+#[test]
 fn occlusion_rejects_bad_parameters() {
     let flat = vec![0.0f32; 16];
     assert!(horizon_occlusion(4, 4, &flat, OcclusionParams { radius_px: 0.5, directions: 8 }).is_err());
@@ -356,10 +418,11 @@ fn regenerate_shipped_exemplars() {
             occlusion_mean: (occlusion_mean * 1000.0).round() / 1000.0,
             occlusion_min: (occlusion_min * 1000.0).round() / 1000.0,
             occlusion_method: format!(
-                "Frankot-Chellappa height (periodic FFT, pixels of the map, slopes -n.x/n.z and \
-                 +n.y/n.z with n.z floored at 0.05), then horizon occlusion: mean over {} azimuths \
-                 of cos^2 of the highest horizon elevation within {} px (1 = open, flat = 1), \
-                 stored as 8-bit linear grey",
+                "Frankot-Chellappa height of the mirrored map (the maps do not tile: FFT on the \
+                 2w x 2h even reflection, cut back; pixels of the map, slopes -n.x/n.z and +n.y/n.z \
+                 with n.z floored at 0.05), then horizon occlusion clamped at the map's edges: mean \
+                 over {} azimuths of cos^2 of the highest horizon elevation within {} px (1 = open, \
+                 flat = 1), stored as 8-bit linear grey",
                 params.directions, params.radius_px
             ),
         });
@@ -400,7 +463,8 @@ mod synthesis {
     use glam::Vec3;
     use swatch::brdf::Brdf;
     use swatch::image::RgbImage;
-    use swatch::mesostructure::source::{render_flat, render_source_tile, tangent_frame, to_world};
+    use swatch::mesostructure::source::{render_flat, render_flat_source, tangent_frame, to_world, ShadingTable};
+    use swatch::mesostructure::stats::{angle_deg, mean_normal, slope, slope_tv_distance, SlopeHistogram};
     use swatch::mesostructure::tiling::{synthesize_tileable, TilingSettings};
     use swatch::mesostructure::{
         crop_master_tile, default_calib_dir, load, synthesize, write_mesostructure, MesoExemplar, Mesostructure,
@@ -515,32 +579,120 @@ mod synthesis {
     }
 
     #[test]
-    fn source_tile_keeps_what_shaded_each_pixel() {
+    fn shading_table_matches_direct_shading() {
+        // The synthesis shades through a table over (n.x, n.y); against the direct integration
+        // on the normals of a real exemplar it must agree to a few per cent of the radiance.
+        let integ = integrator();
+        let ex = exemplar("leather_grain");
+        let table = ShadingTable::for_normals(&integ, BRDF.roughness, &ex.normals);
+        let (n, o) = ex.window(100, 200, 48, 48).unwrap();
+        let exact = render_flat(&integ, &BRDF, 48, 48, &n, &o).unwrap();
+        let tab = table.render(&BRDF, 48, 48, &n, &o).unwrap();
+        let e = rel_rms_log(&tab, &exact);
+        let peak = exact.pixels.iter().map(|p| swatch::image::luminance(*p)).fold(0.0f32, f32::max);
+        let worst = exact.pixels.iter().zip(&tab.pixels)
+            .map(|(a, b)| (swatch::image::luminance(*a) - swatch::image::luminance(*b)).abs() / peak)
+            .fold(0.0f32, f32::max);
+        eprintln!("shading table {}^2 over +-{:.2}: relative RMS (log space) {e:.4}, worst {worst:.4} of the peak", table.size, table.extent);
+        assert!(e < 0.02, "table vs direct shading: {e}");
+        assert!(worst < 0.05, "table vs direct shading, worst pixel {worst} of the peak");
+        // Bad input is an error, not a panic.
+        assert!(table.render(&BRDF, 4, 4, &n[..3], &o[..3]).is_err());
+    }
+
+    #[test]
+    fn flat_source_keeps_what_shaded_each_pixel_and_never_wraps() {
         let integ = integrator();
         let ex = exemplar("leather_pebble");
-        let src = render_source_tile(&integ, &BRDF, &ex, 32, 96.0).unwrap();
+        let table = ShadingTable::for_normals(&integ, BRDF.roughness, &ex.normals);
+        let src = render_flat_source(&table, &BRDF, &ex, 32).unwrap();
         assert_eq!(src.size(), 32);
-        // The highlight of this probe/BRDF sits ~8 deg off the view direction.
-        assert!(src.highlight_tilt_deg < 20.0, "highlight at {} deg", src.highlight_tilt_deg);
         let (x0, y0) = src.origin;
-        let r = src.sphere_radius_px;
+        assert_eq!((x0, y0), (240, 240), "the centred window");
         for j in 0..32 {
             for i in 0..32 {
                 let k = j * 32 + i;
-                let (col, row) = (x0 + i, y0 + j);
-                // Exemplar texel = sphere image pixel, wrapping.
-                assert_eq!(src.tangent_normals[k], ex.normal_at(col as i64, row as i64));
-                assert_eq!(src.occlusion[k], ex.occlusion_at(col as i64, row as i64));
-                let x = (col as f32 + 0.5 - r) / r;
-                let y = -(row as f32 + 0.5 - r) / r;
-                let base = Vec3::new(x, y, (1.0 - x * x - y * y).sqrt());
-                assert!(base.z >= swatch::mesostructure::source::MIN_BASE_NZ);
-                assert!((src.world_normals[k] - to_world(src.tangent_normals[k], base)).length() < 1e-5);
-                assert!(src.appearance.pixels[k].iter().all(|v| v.is_finite() && *v >= 0.0));
+                // Tangent space = camera frame on the flat source: the exemplar's own normal.
+                assert_eq!(src.normals[k], ex.normal_at((x0 + i) as i64, (y0 + j) as i64));
+                assert_eq!(src.occlusion[k], ex.occlusion_at((x0 + i) as i64, (y0 + j) as i64));
+                let direct = table.shade(&BRDF, src.normals[k], src.occlusion[k]);
+                assert!(src.appearance.pixels[k].iter().zip(direct).all(|(a, b)| (a - b).abs() <= 1e-5 * b.abs()));
             }
         }
-        // Too big a crop for the sphere is an error, not a panic.
-        assert!(render_source_tile(&integ, &BRDF, &ex, 256, 100.0).is_err());
+        // A source larger than the exemplar is cut to it, not wrapped round its edge.
+        assert_eq!(render_flat_source(&table, &BRDF, &ex, 4096).unwrap().size(), 512);
+        // Windows that cross the (non-periodic) edge are errors; lookups clamp.
+        let err = ex.window(500, 0, 16, 16).unwrap_err().to_string();
+        assert!(err.contains("not inside") && err.contains("leather_pebble"), "{err}");
+        assert!(ex.window(-1, 0, 16, 16).is_err());
+        assert_eq!(ex.normal_at(-3, 5), ex.normal_at(0, 5));
+        assert_eq!(ex.normal_at(600, 5), ex.normal_at(511, 5));
+    }
+
+    #[test]
+    fn resampling_never_reads_across_the_edge() {
+        // Left half +x-facing, right half -x-facing: a periodic lookup would blend the two at
+        // the outer columns; a clamped one keeps them pure.
+        let (w, h) = (16usize, 8usize);
+        let a = Vec3::new(0.3, 0.0, 1.0).normalize();
+        let b = Vec3::new(-0.3, 0.0, 1.0).normalize();
+        let normals: Vec<Vec3> = (0..w * h).map(|i| if i % w < w / 2 { a } else { b }).collect();
+        let occlusion: Vec<f32> = (0..w * h).map(|i| if i % w < w / 2 { 1.0 } else { 0.5 }).collect();
+        let ex = MesoExemplar { name: "halves".into(), width: w, height: h, normals, occlusion };
+        for scale in [0.75f32, 1.0, 1.5, 2.5] {
+            let r = ex.resampled(scale).unwrap();
+            assert_eq!((r.width, r.height), ((w as f32 * scale).round() as usize, (h as f32 * scale).round() as usize));
+            for row in 0..r.height {
+                assert!((r.normal_at(0, row as i64) - a).length() < 1e-6, "scale {scale}: left edge blended");
+                assert!((r.normal_at(r.width as i64 - 1, row as i64) - b).length() < 1e-6, "scale {scale}: right edge blended");
+                assert!((r.occlusion_at(0, row as i64) - 1.0).abs() < 1e-6);
+                assert!((r.occlusion_at(r.width as i64 - 1, row as i64) - 0.5).abs() < 1e-6);
+            }
+            assert!(r.normals.iter().all(|n| (n.length() - 1.0).abs() < 1e-5));
+        }
+        // Resampling a real map keeps its slopes' distribution.
+        let leather = exemplar("leather_grain");
+        let up = leather.resampled(1.5).unwrap();
+        let tv = slope_tv_distance(&leather.normals, &up.normals);
+        eprintln!("leather_grain resampled by 1.5: slope histogram TV {tv:.3} from the original");
+        assert!(tv < 0.1, "resampling changed the slopes: TV {tv}");
+        assert!(ex.resampled(0.0).is_err() && ex.resampled(f32::NAN).is_err() && ex.resampled(0.1).is_err());
+    }
+
+    #[test]
+    fn slope_statistics_match_closed_forms() {
+        let flat = vec![Vec3::Z; 100];
+        assert_eq!(swatch::mesostructure::stats::rms_slope(&flat), 0.0);
+        // Slope (0.5, -0.25) everywhere: RMS sqrt(0.3125), mean normal that normal, one bin.
+        let n = Vec3::new(0.5, -0.25, 1.0).normalize();
+        let tilted = vec![n; 100];
+        let (sx, sy) = slope(n);
+        assert!((sx - 0.5).abs() < 1e-6 && (sy + 0.25).abs() < 1e-6);
+        assert!((swatch::mesostructure::stats::rms_slope(&tilted) - 0.3125f32.sqrt()).abs() < 1e-5);
+        assert!(angle_deg(mean_normal(&tilted), n) < 1e-3);
+        assert!((angle_deg(n, Vec3::Z) - 0.3125f32.sqrt().atan().to_degrees()).abs() < 1e-3);
+        let h = SlopeHistogram::of(&tilted);
+        // sx 0.5 -> column 12, sy -0.25 -> row 6 of 16 over [-1, 1].
+        assert!((h.p[6 * 16 + 12] - 1.0).abs() < 1e-12);
+        assert_eq!(h.tv_distance(&h), 0.0);
+        assert!((h.tv_distance(&SlopeHistogram::of(&flat)) - 1.0).abs() < 1e-12, "disjoint histograms");
+        // Half and half: TV 0.5 from either pure one.
+        let mixed: Vec<Vec3> = (0..100).map(|i| if i % 2 == 0 { n } else { Vec3::Z }).collect();
+        assert!((slope_tv_distance(&mixed, &flat) - 0.5).abs() < 1e-9);
+        // Edge statistic: a smooth field of normals has no heavy tail of neighbour jumps; a
+        // patchwork of 16 px blocks copied from it at unrelated offsets does.
+        let field = |x: i64, y: i64| Vec3::new((x as f32 * 0.2).sin() * 0.3, (y as f32 * 0.15).cos() * 0.3, 1.0).normalize();
+        let smooth: Vec<Vec3> = (0..64 * 64).map(|i| field(i % 64, i / 64)).collect();
+        let patchwork: Vec<Vec3> = (0..64 * 64)
+            .map(|i| {
+                let (x, y) = (i % 64, i / 64);
+                let b = (x / 16) * 4 + y / 16;
+                field(x + 11 * b, y + 7 * b)
+            })
+            .collect();
+        let (e0, e1) = (swatch::mesostructure::stats::edge_statistic(64, 64, &smooth), swatch::mesostructure::stats::edge_statistic(64, 64, &patchwork));
+        eprintln!("edge statistic: smooth {e0:.2}, patchwork {e1:.2}");
+        assert!(e1 > 2.0 * e0, "edge statistic smooth {e0}, seamed {e1}");
     }
 
     #[test]
@@ -548,7 +700,7 @@ mod synthesis {
         let integ = integrator();
         let ex = exemplar("leather_pebble");
         let (w, h) = (128, 128);
-        let (tn, to) = ex.window(400, 300, w, h);
+        let (tn, to) = ex.window(300, 300, w, h).unwrap();
         let tile = photo(&integ, &tn, &to, w, h);
         let m = synthesize(&tile, &BRDF, &integ, &ex, &SynthesisSettings::default()).unwrap();
         check_finite(&m);
@@ -563,15 +715,32 @@ mod synthesis {
         }
         let shuffled: Vec<Vec3> = order.iter().map(|&i| m.tile_normals[i]).collect();
         let shuffled_occ: Vec<f32> = order.iter().map(|&i| m.tile_occlusion[i]).collect();
-        let rerender = render_flat(&integ, &BRDF, w, h, &m.tile_normals, &m.tile_occlusion).unwrap();
-        let random = render_flat(&integ, &BRDF, w, h, &shuffled, &shuffled_occ).unwrap();
-        let truth_render = render_flat(&integ, &BRDF, w, h, &tn, &to).unwrap();
+        let table = ShadingTable::for_normals(&integ, BRDF.roughness, &ex.normals);
+        let rerender = table.render(&BRDF, w, h, &m.tile_normals, &m.tile_occlusion).unwrap();
+        let random = table.render(&BRDF, w, h, &shuffled, &shuffled_occ).unwrap();
+        let truth_render = table.render(&BRDF, w, h, &tn, &to).unwrap();
         let e = rel_rms_log(&rerender, &tile);
         let e_random = rel_rms_log(&random, &tile);
         let e_noise = rel_rms_log(&truth_render, &tile);
         let rms_truth = rms_slope(&tn);
         let rms_synth = rms_slope(&m.tile_normals);
         let tv = slope_histogram_distance(&tn, &m.tile_normals);
+        let tilt_tile = angle_deg(mean_normal(&m.tile_normals), mean_normal(&tn));
+        let tilt_texture = angle_deg(mean_normal(&m.large.normals), Vec3::Z);
+        eprintln!(
+            "mean normal: tile {tilt_tile:.2} deg from the truth's, texture {tilt_texture:.2} deg from +z; resampled by {:.3}; \
+             texture-vs-tile slope TV {:.3}; edges tile {:.2} texture {:.2} exemplar {:.2}",
+            q.scale.factor, q.texture_tv_distance, q.edges.tile, q.edges.texture, q.edges.exemplar
+        );
+        // Copied tangent-space normals of a flat source: no tilt (the sphere crop tilted them by
+        // the highlight's angle), and the tileable texture's mean slope is 0 by construction.
+        assert!(tilt_tile < 2.0, "tile mean normal {tilt_tile} deg off");
+        assert!(tilt_texture < 0.5, "texture mean normal {tilt_texture} deg off +z");
+        // The photo is the exemplar at 1:1: the measured scale says so.
+        assert!((q.scale.factor - 1.0).abs() < 0.15, "resampled by {}", q.scale.factor);
+        assert!(f64::from(q.texture_tv_distance) < 0.15, "texture vs tile TV {}", q.texture_tv_distance);
+        // No seams: the edge statistic of the tile and the texture is the exemplar's, within 25 %.
+        assert!(q.edges.tile < 1.25 * q.edges.exemplar && q.edges.texture < 1.25 * q.edges.exemplar, "{:?}", q.edges);
         eprintln!(
             "re-render error {e:.3} (reported {:.3}), flat {:.3}, shuffled normals {e_random:.3}, truth + noise {e_noise:.3}; \
              match error {:.3}; RMS slope truth {rms_truth:.3} synth {rms_synth:.3}; slope histogram TV {tv:.3}; \
@@ -591,12 +760,71 @@ mod synthesis {
     }
 
     #[test]
+    fn the_photo_scale_is_measured_and_the_exemplar_resampled_to_it() {
+        // The photo shows leather_grain at 1.4 photo pixels per texel (as a planar mapping would):
+        // the synthesis must measure about that, resample, say so once, and keep the slopes.
+        let integ = integrator();
+        let ex = exemplar("leather_grain");
+        let big = ex.resampled(1.4).unwrap();
+        let (w, h) = (128, 128);
+        let (tn, to) = big.window(250, 300, w, h).unwrap();
+        let tile = photo(&integ, &tn, &to, w, h);
+        let settings = SynthesisSettings { large_size: 128, ..SynthesisSettings::default() };
+        let m = synthesize(&tile, &BRDF, &integ, &ex, &settings).unwrap();
+        check_finite(&m);
+        let q = &m.quality;
+        let fixed = synthesize(&tile, &BRDF, &integ, &ex, &SynthesisSettings { resample: false, ..settings.clone() }).unwrap();
+        let rms = swatch::mesostructure::stats::rms_slope;
+        eprintln!(
+            "true 1.4: measured {:.3} (photo {:.1} px, exemplar {:.1} px at 1:1); re-render {:.3} resampled vs {:.3} at 1:1; \
+             TV {:.3} vs {:.3}; RMS slope {:.3} vs {:.3} (truth {:.3}); warnings {:?}",
+            q.scale.factor, q.scale.photo_scale_px, q.scale.exemplar_scale_px, q.rerender_error, fixed.quality.rerender_error,
+            slope_tv_distance(&m.tile_normals, &tn), slope_tv_distance(&fixed.tile_normals, &tn),
+            rms(&m.tile_normals), rms(&fixed.tile_normals), rms(&tn), m.warnings
+        );
+        assert!((q.scale.factor / 1.4 - 1.0).abs() < 0.15, "measured {} for 1.4", q.scale.factor);
+        assert!(q.rerender_error < fixed.quality.rerender_error, "resampling did not help");
+        // Within [1/1.5, 1.5]: no scale warning; none carries a doubled prefix either way.
+        assert!(m.warnings.iter().all(|w| !w.starts_with("mesostructure:")), "{:?}", m.warnings);
+        // At 2.2x the warning reports the ratio and what was done.
+        let bigger = ex.resampled(2.2).unwrap();
+        let (tn2, to2) = bigger.window(400, 400, w, h).unwrap();
+        let m2 = synthesize(&photo(&integ, &tn2, &to2, w, h), &BRDF, &integ, &ex, &settings).unwrap();
+        eprintln!("true 2.2: measured {:.3}; warnings {:?}", m2.quality.scale.factor, m2.warnings);
+        let warning = m2.warnings.iter().find(|w| w.contains("resampled by")).expect("a scale warning");
+        assert!(warning.contains(&format!("{:.2}", m2.quality.scale.factor)) && warning.contains("leather_grain"), "{warning}");
+        assert!((m2.quality.scale.factor / 2.2 - 1.0).abs() < 0.2, "measured {} for 2.2", m2.quality.scale.factor);
+    }
+
+    #[test]
+    fn the_microfacet_brdf_is_fitted_with_the_mesostructure() {
+        // A flat patch of leather_grain photographed with m = 0.06, rho_s = 0.08: a smooth-surface
+        // fit would read a wider lobe; with the exemplar's normals the fit finds the microfacet
+        // values back, starting from a wrong BRDF.
+        let integ = integrator();
+        let ex = exemplar("leather_grain");
+        let truth = Brdf { specular_albedo: 0.08, roughness: 0.06, ..BRDF };
+        let (w, h) = (128, 128);
+        let (tn, to) = ex.window(200, 150, w, h).unwrap();
+        let mut tile = render_flat(&integ, &truth, w, h, &tn, &to).unwrap();
+        swatch::synth::add_shot_noise(&mut tile, &swatch::image::Mask::filled(w, h, true), 2000.0, 5);
+        let start = Brdf { specular_albedo: 0.02, roughness: 0.15, ..BRDF };
+        let fit = swatch::mesostructure::joint::fit_microfacet_brdf(&tile, &start, &integ, &ex).unwrap();
+        eprintln!("fitted m {:.4} (truth 0.06), rho_s {:.4} (truth 0.08)", fit.brdf.roughness, fit.brdf.specular_albedo);
+        assert!((fit.brdf.roughness / 0.06 - 1.0).abs() < 0.2, "m {}", fit.brdf.roughness);
+        assert!((fit.brdf.specular_albedo / 0.08 - 1.0).abs() < 0.25, "rho_s {}", fit.brdf.specular_albedo);
+        assert_eq!(fit.brdf.diffuse_albedo, start.diffuse_albedo);
+        assert!(fit.losses.iter().all(|l| l.2.is_finite() && l.2 >= 0.0));
+        assert!(swatch::mesostructure::joint::fit_microfacet_brdf(&RgbImage::new(8, 8), &start, &integ, &ex).is_err());
+    }
+
+    #[test]
     fn a_mismatched_exemplar_is_reported() {
         let integ = integrator();
         let fine = exemplar("fine_grain");
         assert_eq!(Neighbourhood::Auto.side(6.57), 3);
         let (w, h) = (96, 96);
-        let (tn, to) = fine.window(100, 50, w, h);
+        let (tn, to) = fine.window(100, 50, w, h).unwrap();
         let tile = photo(&integ, &tn, &to, w, h);
         let settings = SynthesisSettings { large_size: 64, ..SynthesisSettings::default() };
         let good = synthesize(&tile, &BRDF, &integ, &fine, &settings).unwrap();
@@ -624,7 +852,7 @@ mod synthesis {
         let integ = integrator();
         let ex = exemplar("leather_pebble");
         let (w, h) = (24, 24);
-        let (tn, to) = ex.window(200, 20, w, h);
+        let (tn, to) = ex.window(200, 20, w, h).unwrap();
         let tile = photo(&integ, &tn, &to, w, h);
         for nb in [Neighbourhood::Px3, Neighbourhood::Px15] {
             let base = SynthesisSettings { neighbourhood: nb, source_size: 96, large_size: 48, ..SynthesisSettings::default() };
@@ -689,7 +917,7 @@ mod synthesis {
         // A 128x128 crop of a leather map stands in for a synthesised master tile (it does not tile).
         let ex = exemplar("leather_pebble");
         let (mw, mh) = (128, 128);
-        let (tn, to) = ex.window(37, 101, mw, mh);
+        let (tn, to) = ex.window(37, 101, mw, mh).unwrap();
         let (msx, mix, msy, miy) = seam_stats(&tn, mw, mh);
         let t = synthesize_tileable(mw, mh, &tn, &to, &TilingSettings::default()).unwrap();
         let n = t.size;
@@ -717,10 +945,23 @@ mod synthesis {
         assert!(top < 0.5, "one copy offset covers {top} of the texture");
         assert!(big >= 8, "only {big} coherent pieces");
         assert!((rms_slope(&t.normals) / rms_slope(&tn) - 1.0).abs() < 0.1);
-        for (p, &(cx, cy)) in t.source.iter().enumerate() {
-            let k = cy as usize * mw + cx as usize;
-            assert_eq!(t.normals[p], tn[k]);
-            assert_eq!(t.occlusion[p], to[k]);
+        // Output pixels stay close to the master pixels they were matched to (blending at seams
+        // and the removed mean slope move them: measured 3.0 deg on average), mean slope 0.
+        let off: f32 = t.source.iter().enumerate().map(|(p, &(cx, cy))| angle_deg(t.normals[p], tn[cy as usize * mw + cx as usize])).sum::<f32>() / (n * n) as f32;
+        assert!(off < 5.0, "mean angle from the matched master pixel {off} deg");
+        assert!(angle_deg(mean_normal(&t.normals), Vec3::Z) < 0.5);
+        // Without blending: a plain copy, up to one slope shift for the whole texture.
+        let copy = synthesize_tileable(mw, mh, &tn, &to, &TilingSettings { blend: false, ..TilingSettings::default() }).unwrap();
+        let shift = |p: usize| {
+            let (cx, cy) = copy.source[p];
+            let (a, b) = (slope(copy.normals[p]), slope(tn[cy as usize * mw + cx as usize]));
+            (a.0 - b.0, a.1 - b.1)
+        };
+        let s0 = shift(0);
+        for (p, &(cx, cy)) in copy.source.iter().enumerate() {
+            let s = shift(p);
+            assert!((s.0 - s0.0).abs() < 1e-3 && (s.1 - s0.1).abs() < 1e-3, "pixel {p}: slope shift {s:?} vs {s0:?}");
+            assert_eq!(copy.occlusion[p], to[cy as usize * mw + cx as usize]);
         }
         // Bad input is an error.
         assert!(synthesize_tileable(mw, mh, &tn[1..], &to, &TilingSettings::default()).is_err());
@@ -732,7 +973,7 @@ mod synthesis {
         let integ = integrator();
         let ex = exemplar("leather_grain");
         let (w, h) = (56, 40); // not square, so a swapped axis would show
-        let (tn, to) = ex.window(0, 0, w, h);
+        let (tn, to) = ex.window(0, 0, w, h).unwrap();
         let tile = photo(&integ, &tn, &to, w, h);
         let settings = SynthesisSettings { source_size: 128, large_size: 96, ..SynthesisSettings::default() };
         let m = synthesize(&tile, &BRDF, &integ, &ex, &settings).unwrap();
@@ -751,6 +992,15 @@ mod synthesis {
                 assert!((decoded - n[k]).abs() <= 1.0 / 255.0 + 1e-6, "png {:?} vs {n}", p.0);
             }
         }
+        // The master tile's own maps, registered to the photo crop.
+        let master = swatch::io::read_radiance(&dir.join("master_normal.exr")).unwrap();
+        assert_eq!((master.width, master.height), (w, h));
+        for (p, n) in master.pixels.iter().zip(&m.tile_normals) {
+            assert!((Vec3::from(*p) - *n).length() < 1e-6);
+        }
+        let mocc = swatch::io::read_radiance(&dir.join("master_specular_occlusion.exr")).unwrap();
+        assert!(mocc.pixels.iter().zip(&m.tile_occlusion).all(|(p, o)| (p[0] - o).abs() < 1e-6));
+        assert_eq!(image::open(dir.join("master_normal.png")).unwrap().to_rgb8().dimensions(), (w as u32, h as u32));
         let occ = swatch::io::read_radiance(&dir.join("specular_occlusion.exr")).unwrap();
         for (p, o) in occ.pixels.iter().zip(&m.large.occlusion) {
             assert!(p.iter().all(|v| (v - o).abs() < 1e-6), "{p:?} vs {o}");
