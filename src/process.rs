@@ -433,6 +433,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     let mut value = serde_json::to_value(&material).map_err(|e| Error::Usage(format!("serialising material.json: {e}"))).stage("write")?;
     if let Value::Object(map) = &mut value {
         map.insert("chart".into(), serde_json::to_value(&outcome.reading).unwrap_or(Value::Null));
+        map.insert("chart_candidates".into(), serde_json::to_value(&outcome.candidates).unwrap_or(Value::Null));
         map.insert(
             "inputs".into(),
             json!({

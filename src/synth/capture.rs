@@ -155,7 +155,10 @@ pub fn render_scene(cap: &SyntheticCapture) -> Result<SyntheticScene> {
         let lean = 0.03 * ch;
         let corners = [[left, top], [left + cw, top + lean], [left + cw, top + ch - lean], [left, top + ch]];
         draw_chart(&mut img, corners, &reference, flat)?;
-        Some(corners.map(|[x, y]| [x * k as f32, y * k as f32]))
+        // `[chart] corners` are the 24-patch area's, inside the card's box.
+        let to_image = cv::perspective_transform(reference.box_corners(), corners)?;
+        let area = reference.patch_area_corners().map(|[u, v]| cv::project(&to_image, u.into(), v.into()).map(|c| c as f32));
+        Some(area.map(|[x, y]| [x * k as f32, y * k as f32]))
     } else {
         None
     };
