@@ -61,8 +61,9 @@ fn corner_error(got: [[f32; 2]; 4], want: [[f32; 2]; 4]) -> (f32, f32) {
 }
 
 /// Outer corners of the 24-patch area of the noiseless render `truth/exemplar_radiance.exr`:
-/// the chart faces the orthographic camera, so the patch area is the bounding box of the card
-/// pixels brighter than 1.3 x the frame (reflectance 0.02; black 2 is 0.034).
+/// the chart faces the orthographic camera, so the patch area is a rectangle; its edges are
+/// where the luminance crosses halfway between the frame (reflectance 0.02) and the edge
+/// patch, interpolated between pixel centres, the median over the scan lines crossing it.
 fn brackets_truth_corners(dir: &Path) -> [[f32; 2]; 4] {
     let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).expect("truth")).expect("json");
     let p = &t["chart"]["image_placement"];
@@ -82,8 +83,23 @@ fn brackets_truth_corners(dir: &Path) -> [[f32; 2]; 4] {
             }
         }
     }
-    let (a, b, c, d) = (bx0 as f32, bx1 as f32, by0 as f32, by1 as f32);
-    [[a, c], [b, c], [b, d], [a, d]]
+    // Half-rise crossing along a scan line of values `v` at pixel centres `pos + 0.5`.
+    let crossing = |v: &[(f32, f32)]| -> Option<f32> {
+        let (inside, outside) = (v.last()?.1, frame);
+        let half = (inside + outside) / 2.0;
+        if inside < 1.5 * outside {
+            return None;
+        }
+        v.windows(2).find(|w| w[0].1 < half && w[1].1 >= half).map(|w| w[0].0 + 0.5 + (half - w[0].1) / (w[1].1 - w[0].1) * (w[1].0 - w[0].0))
+    };
+    let median = |mut v: Vec<f32>| swatch::image::median_in_place(&mut v).unwrap();
+    let rows = (by0 + 3)..(by1 - 3);
+    let cols = (bx0 + 3)..(bx1 - 3);
+    let left = median(rows.clone().filter_map(|y| crossing(&(bx0 - 3..bx0 + 4).map(|x| (x as f32, lum(x, y))).collect::<Vec<_>>())).collect());
+    let right = median(rows.filter_map(|y| crossing(&(bx1 - 4..bx1 + 3).rev().map(|x| (x as f32, lum(x, y))).collect::<Vec<_>>()).map(|c| c + 1.0)).collect());
+    let top = median(cols.clone().filter_map(|x| crossing(&(by0 - 3..by0 + 4).map(|y| (y as f32, lum(x, y))).collect::<Vec<_>>())).collect());
+    let bottom = median(cols.filter_map(|x| crossing(&(by1 - 4..by1 + 3).rev().map(|y| (y as f32, lum(x, y))).collect::<Vec<_>>()).map(|c| c + 1.0)).collect());
+    [[left, top], [right, top], [right, bottom], [left, bottom]]
 }
 
 fn merge_exemplar(dir: &Path) -> (RgbImage, Mask) {
@@ -107,6 +123,9 @@ fn run(name: &str, photo: &RgbImage, clipped: &Mask, truth: [[f32; 2]; 4]) -> Ro
     let out = chart::find_chart(photo, Some(clipped), &spec, &ChartSettings::default(), Path::new(name)).expect("chart stage");
     println!("  {name}: chart stage {:.0} ms, {} candidates", t.elapsed().as_secs_f64() * 1e3, out.candidates.len());
     let ideal = grey_row_gains(photo, Some(clipped), truth);
+    let by = |d: &str| out.candidates.iter().filter(|c| c.detector.starts_with(d)).map(|c| if c.accepted { 2 } else { 1 }).max().unwrap_or(0);
+    let word = |k: i32| ["none", "refused", "accepted"][k as usize];
+    println!("  {name}: mcc {}, segments {}", word(by("opencv mcc")), word(by("segments")));
     let row = match &out.reading {
         Some(r) => Row {
             name: name.into(),
@@ -141,13 +160,40 @@ fn main() {
         let (photo, clipped) = merge_exemplar(&dir);
         let truth = brackets_truth_corners(&dir);
         let mut row = run(&format!("brackets_dev/{name}"), &photo, &clipped, truth);
-        let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).expect("truth")).expect("json");
-        let cast: [f32; 3] = std::array::from_fn(|c| t["white_balance_cast"][c].as_f64().unwrap() as f32);
-        let ideal = [cast[1] / cast[0], 1.0, cast[1] / cast[2]];
-        row.extra = format!("{}; truth corners {truth:?}; vs the known cast {:.3?}: {}", row.extra, ideal, match &row.found {
-            true => format!("{:.2} %", cast_percent(chart::find_chart(&photo, Some(&clipped), &ChartSpec { detect: true, corners: None }, &ChartSettings::default(), Path::new(name)).unwrap().gains(), ideal)),
+        // The gains that neutralise the grey row of the linear truth (sensor values before
+        // the camera's response: no merge error).
+        let sensor = swatch::io::read_radiance(&dir.join("truth/exemplar_sensor_per_second.exr")).expect("sensor truth");
+        let linear_ideal = grey_row_gains(&sensor, None, truth);
+        row.extra = format!("{}; truth corners {truth:.2?}; vs the grey row of the linear truth {linear_ideal:.3?}: {}", row.extra, match row.found {
+            true => format!("{:.2} %", cast_percent(chart::find_chart(&photo, Some(&clipped), &ChartSpec { detect: true, corners: None }, &ChartSettings::default(), Path::new(name)).unwrap().gains(), linear_ideal)),
             false => "-".into(),
         });
+        rows.push(row);
+    }
+    use swatch::synth::chart::{chart_photo, ChartShot};
+    let light = [1.3, 1.0, 0.6];
+    let shots = [
+        ("synthetic/upright", ChartShot { light, ..Default::default() }),
+        ("synthetic/turned 30", ChartShot { light, rotation_deg: 30.0, ..Default::default() }),
+        ("synthetic/turned 150", ChartShot { light, rotation_deg: 150.0, ..Default::default() }),
+        ("synthetic/tilted 45", ChartShot { light, tilt_deg: 45.0, pitch_px: 50.0, ..Default::default() }),
+        ("synthetic/tilted 45 turned 30", ChartShot { light, tilt_deg: 45.0, rotation_deg: 30.0, pitch_px: 50.0, ..Default::default() }),
+        ("synthetic/20 px patches", ChartShot { light, pitch_px: 22.0, ..Default::default() }),
+        ("synthetic/20 px patches tilted 30 turned 15", ChartShot { light, pitch_px: 22.0, tilt_deg: 30.0, rotation_deg: 15.0, ..Default::default() }),
+        ("synthetic/busy background", ChartShot { light, busy: Some(7), rotation_deg: 10.0, ..Default::default() }),
+        ("synthetic/busy background, 20 px, tilted 30", ChartShot { light, busy: Some(11), pitch_px: 22.0, tilt_deg: 30.0, ..Default::default() }),
+        ("synthetic/passport page", ChartShot { light, passport: true, rotation_deg: -15.0, ..Default::default() }),
+        ("synthetic/passport page tilted 40, busy", ChartShot { light, passport: true, tilt_deg: 40.0, busy: Some(3), pitch_px: 45.0, ..Default::default() }),
+        ("synthetic/6000x4000, 120 px pitch", ChartShot { light, width: 6000, height: 4000, pitch_px: 120.0, rotation_deg: 12.0, ..Default::default() }),
+        ("synthetic/6000x4000, 22 px pitch", ChartShot { light, width: 6000, height: 4000, pitch_px: 22.0, ..Default::default() }),
+    ];
+    for (name, shot) in &shots {
+        let (photo, truth) = chart_photo(shot).expect("draw");
+        let clipped = Mask::filled(photo.width, photo.height, false);
+        let mut row = run(name, &photo, &clipped, truth);
+        let ideal = [light[1] / light[0], 1.0, light[1] / light[2]];
+        row.cast = row.found.then(|| cast_percent(chart::find_chart(&photo, None, &ChartSpec { detect: true, corners: None }, &ChartSettings::default(), Path::new(name)).unwrap().gains(), ideal));
+        row.extra = format!("cast vs the light drawn; {}", row.extra);
         rows.push(row);
     }
     println!("{:<44} {:>5} {:>16} {:>9}", "photo", "found", "corner px max/mean", "grey cast");

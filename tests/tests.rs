@@ -2,6 +2,7 @@
 
 mod util;
 
+mod chart;
 mod cli;
 mod cv;
 mod estimate;

@@ -103,7 +103,8 @@ impl Reference {
 pub struct ChartSettings {
     /// OpenCV mcc runs on a copy whose longer side is at most this many pixels.
     pub detect_max_side: usize,
-    /// The patch segmentation runs on a copy whose longer side is at most this many pixels.
+    /// When nothing is accepted at `detect_max_side`, the patch segmentation runs again on a
+    /// copy whose longer side is at most this many pixels (small patches in a large photo).
     pub segment_max_side: usize,
     /// Gradient levels (8-bit, per pixel) below which the segmentation calls a pixel flat;
     /// one candidate set per level.
@@ -271,8 +272,21 @@ pub fn find_chart(
     if !spec.detect {
         return Ok(ChartOutcome::default());
     }
-    let proposals = propose(photo, settings, &reference)?;
+    // First both detectors at mcc's size; the segmentation at up to `segment_max_side` (small
+    // patches in a large photo) only when that found nothing.
+    let (small, back) = shrunk(photo, settings.detect_max_side)?;
+    let maps = tone_maps(&small);
+    let mut proposals = propose_mcc(&small, &maps, back, &reference)?;
+    proposals.extend(propose_segments(&small, &maps, back, settings, &reference));
+    drop((small, maps));
     let mut candidates: Vec<Candidate> = proposals.iter().map(|p| evaluate(photo, clipped, p, &reference, settings)).collect::<Result<_>>()?;
+    if !candidates.iter().any(|c| c.accepted) && photo.width.max(photo.height) > settings.detect_max_side {
+        let (small, back) = shrunk(photo, settings.segment_max_side)?;
+        let maps = tone_maps(&small);
+        for p in propose_segments(&small, &maps, back, settings, &reference) {
+            candidates.push(evaluate(photo, clipped, &p, &reference, settings)?);
+        }
+    }
     let best = candidates
         .iter()
         .enumerate()
@@ -341,27 +355,31 @@ fn shrunk(photo: &RgbImage, max_side: usize) -> Result<(RgbImage, [f32; 2])> {
 }
 
 /// Two tone mappings for the detectors: the scene's median at mid-grey, and the 99th
-/// percentile of luminance at 0.8 (a small chart on a dark background).
+/// percentile of luminance at 0.8 (a small chart on a dark background). The percentiles come
+/// from every 4th pixel.
 fn tone_maps(img: &RgbImage) -> Vec<(String, Vec<u8>)> {
-    let mut lum: Vec<f32> = img.pixels.iter().map(|p| luminance(*p)).filter(|l| l.is_finite() && *l > 0.0).collect();
-    let median = median_in_place(&mut lum).unwrap_or(1.0).max(1e-12);
-    lum.sort_by(f32::total_cmp);
-    let p99 = lum.get(lum.len() * 99 / 100).copied().unwrap_or(1.0).max(1e-12);
+    let mut lum: Vec<f32> = img.pixels.iter().step_by(4).map(|p| luminance(*p)).filter(|l| l.is_finite() && *l > 0.0).collect();
+    let mut at = |q: usize| -> f32 {
+        if lum.is_empty() {
+            return 1.0;
+        }
+        let k = (lum.len() * q / 100).min(lum.len() - 1);
+        *lum.select_nth_unstable_by(k, f32::total_cmp).1
+    };
+    let (median, p99) = (at(50).max(1e-12), at(99).max(1e-12));
     vec![("median at 0.18".into(), tone_map_8bit_scaled(img, 0.18 / median)), ("99th percentile at 0.8".into(), tone_map_8bit_scaled(img, 0.8 / p99))]
 }
 
-/// Every detector's proposals: OpenCV mcc and the patch segmentation, each on both tone maps.
-fn propose(photo: &RgbImage, settings: &ChartSettings, reference: &Reference) -> Result<Vec<Proposal>> {
+/// OpenCV mcc's proposals on `small` (tone-mapped as `maps`), `[sx, sy]` the factors back to
+/// the photo.
+fn propose_mcc(small: &RgbImage, maps: &[(String, Vec<u8>)], [sx, sy]: [f32; 2], reference: &Reference) -> Result<Vec<Proposal>> {
     let mut out = Vec::new();
-    let [bw, bh] = reference.box_units;
-    let m = reference.margin_units;
-    let area_units = [[m, m], [bw - m, m], [bw - m, bh - m], [m, bh - m]];
-    let (small, [sx, sy]) = shrunk(photo, settings.detect_max_side)?;
+    let area_units = reference.patch_area_corners();
     // OpenCV's points have pixel centres at integers; swatch's at +0.5.
-    let back = |c: [f32; 2], sx: f32, sy: f32| [(c[0] + 0.5) * sx, (c[1] + 0.5) * sy];
-    for (key, bytes) in tone_maps(&small) {
+    let back = |c: [f32; 2]| [(c[0] + 0.5) * sx, (c[1] + 0.5) * sy];
+    for (key, bytes) in maps {
         if let Some(d) = cv::detect_colorchecker(&bytes, small.width, small.height)? {
-            let box_px = d.corners.map(|c| back(c, sx, sy));
+            let box_px = d.corners.map(back);
             // mcc's box is the card model; the 24-patch area lies margin_units inside it.
             if let Ok(h) = cv::perspective_transform(reference.box_corners(), box_px) {
                 let quad = area_units.map(|u| cv::project(&h, u[0].into(), u[1].into()).map(|v| v as f32));
@@ -369,13 +387,21 @@ fn propose(photo: &RgbImage, settings: &ChartSettings, reference: &Reference) ->
             }
         }
     }
-    let (small, [sx, sy]) = shrunk(photo, settings.segment_max_side)?;
+    Ok(out)
+}
+
+/// The patch segmentation's proposals on `small` (tone-mapped as `maps`), every flatness
+/// level: each lattice placed in the 6 x 4 grid every way its cells allow.
+fn propose_segments(small: &RgbImage, maps: &[(String, Vec<u8>)], [sx, sy]: [f32; 2], settings: &ChartSettings, reference: &Reference) -> Vec<Proposal> {
+    let mut out = Vec::new();
     // Patches of at least ~8 px across at the segmentation scale, after the gradient's erosion.
     let min_area = 30;
     let half = fit::model_half_side(reference);
-    for (key, bytes) in tone_maps(&small) {
+    let scale = if sx > 1.0 { format!(", at 1/{sx:.2} scale") } else { String::new() };
+    for (key, bytes) in maps {
+        let grad = segment::gradient(bytes, small.width, small.height);
         for &flat in &settings.segment_flat_below {
-            let segs = segment::segments(&bytes, small.width, small.height, flat, min_area);
+            let segs = segment::segments(&grad, small.width, small.height, flat, min_area);
             for lat in segment::lattices(&segs, 6, [6, 4]) {
                 let span = lat.span();
                 let mut quads = Vec::new();
@@ -384,23 +410,26 @@ fn propose(photo: &RgbImage, settings: &ChartSettings, reference: &Reference) ->
                         for oy in (span[1] - h)..=0 {
                             let (x0, y0) = (ox as f32 - half, oy as f32 - half);
                             let (x1, y1) = ((ox + w - 1) as f32 + half, (oy + h - 1) as f32 + half);
-                            let q = [[x0, y0], [x1, y0], [x1, y1], [x0, y1]].map(|p| {
+                            quads.push([[x0, y0], [x1, y0], [x1, y1], [x0, y1]].map(|p| {
                                 let [x, y] = lat.to_image.apply32(p);
                                 [x * sx, y * sy]
-                            });
-                            quads.push(q);
+                            }));
                         }
                     }
                 }
                 out.push(Proposal {
-                    detector: format!("segments, tone map {key}, flat below {flat} levels, {} patches, lattice rms {:.3} pitch", lat.cells.len(), lat.rms_pitch),
+                    detector: format!(
+                        "segments, tone map {key}, flat below {flat} levels{scale}, {} patches, lattice rms {:.3} pitch",
+                        lat.cells.len(),
+                        lat.rms_pitch
+                    ),
                     quads,
                     patches_found: lat.cells.len(),
                 });
             }
         }
     }
-    Ok(out)
+    out
 }
 
 /// The eight corner orders of `quad` (four starts, two windings) that face the camera.

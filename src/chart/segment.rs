@@ -40,18 +40,16 @@ impl Lattice {
     }
 }
 
-/// Segments of `rgb` (8-bit R, G, B bytes, `width x height`): 4-connected regions where the
-/// 3x3-smoothed gradient (largest over channels and axes of half the central difference, in
-/// 8-bit levels per pixel) is below `flat_below`, of at least `min_area` pixels and at most
-/// 1/30 of the image, off the image border, whose convex hull is nearly filled by the region
-/// and nearly filled by a quadrilateral of reasonable angles.
-pub fn segments(rgb: &[u8], width: usize, height: usize, flat_below: f32, min_area: usize) -> Vec<Segment> {
+/// The 3x3-smoothed gradient of `rgb` (8-bit R, G, B bytes, `width x height`): per pixel
+/// the largest over channels and axes of half the central difference, in 8-bit levels per
+/// pixel; infinite on the image border.
+pub fn gradient(rgb: &[u8], width: usize, height: usize) -> Vec<f32> {
     let (w, h) = (width, height);
+    let mut grad = vec![f32::INFINITY; w * h];
     if w < 8 || h < 8 || rgb.len() != w * h * 3 {
-        return Vec::new();
+        return grad;
     }
     // 3x3 box-smoothed channels (rows then columns), borders left as they are.
-    let mut smooth = vec![0.0f32; w * h * 3];
     let mut rows = vec![0.0f32; w * h * 3];
     for y in 0..h {
         for x in 0..w {
@@ -61,30 +59,38 @@ pub fn segments(rgb: &[u8], width: usize, height: usize, flat_below: f32, min_ar
             }
         }
     }
-    for y in 0..h {
-        for x in 0..w {
-            for c in 0..3 {
-                let v = |yy: usize| rows[(yy * w + x) * 3 + c];
-                smooth[(y * w + x) * 3 + c] = if y == 0 || y + 1 == h { v(y) } else { (v(y - 1) + v(y) + v(y + 1)) / 3.0 };
-            }
+    let mut smooth = vec![0.0f32; w * h * 3];
+    for y in 1..h - 1 {
+        for i in y * w * 3..(y + 1) * w * 3 {
+            smooth[i] = (rows[i - w * 3] + rows[i] + rows[i + w * 3]) / 3.0;
         }
     }
     drop(rows);
-    let mut flat = vec![false; w * h];
-    for y in 1..h - 1 {
-        for x in 1..w - 1 {
+    for y in 2..h - 2 {
+        for x in 2..w - 2 {
             let i = y * w + x;
-            let g = (0..3)
+            grad[i] = (0..3)
                 .map(|c| {
                     let gx = (smooth[(i + 1) * 3 + c] - smooth[(i - 1) * 3 + c]).abs();
                     let gy = (smooth[(i + w) * 3 + c] - smooth[(i - w) * 3 + c]).abs();
                     gx.max(gy) / 2.0
                 })
                 .fold(0.0, f32::max);
-            flat[i] = g < flat_below;
         }
     }
-    drop(smooth);
+    grad
+}
+
+/// Segments of an image whose [`gradient`] is `grad` (`width x height`): 4-connected regions
+/// where it is below `flat_below`, of at least `min_area` pixels and at most 1/30 of the
+/// image, off the image border, whose convex hull is nearly filled by the region and nearly
+/// filled by a quadrilateral of reasonable angles.
+pub fn segments(grad: &[f32], width: usize, height: usize, flat_below: f32, min_area: usize) -> Vec<Segment> {
+    let (w, h) = (width, height);
+    if w < 8 || h < 8 || grad.len() != w * h {
+        return Vec::new();
+    }
+    let flat: Vec<bool> = grad.iter().map(|&g| g < flat_below).collect();
     let max_area = w * h / 30;
     let mut seen = vec![false; w * h];
     let mut out = Vec::new();
@@ -216,7 +222,8 @@ fn polygon_area(p: &[[f64; 2]]) -> f64 {
 /// Lattices of at least `min_cells` segments found by growing from each segment not yet in
 /// one: neighbours are looked for one and two pitches away along the local lattice axes
 /// (within a quarter pitch, of similar area), the axes updated from each neighbour found.
-/// Lattices wider than `max_span` on either axis (in either orientation) are dropped.
+/// Lattices never grow wider than `max_span` (in either orientation); those off one
+/// homography by more than 0.05 pitch rms are dropped.
 pub fn lattices(segs: &[Segment], min_cells: usize, max_span: [i32; 2]) -> Vec<Lattice> {
     let mut used = vec![false; segs.len()];
     let mut out = Vec::new();
@@ -259,14 +266,19 @@ pub fn lattices(segs: &[Segment], min_cells: usize, max_span: [i32; 2]) -> Vec<L
         };
         // Grow: (segment, cell, local axes).
         let mut members: Vec<(usize, [i32; 2])> = vec![(seed, [0, 0])];
-        let mut queue = vec![(seed, [0i32, 0i32], u, v)];
+        let mut queue = std::collections::VecDeque::from([(seed, [0i32, 0i32], u, v)]);
         let mut taken = vec![false; segs.len()];
         taken[seed] = true;
-        while let Some((i, cell, u, v)) = queue.pop() {
+        let (mut lo, mut hi) = ([0i32; 2], [0i32; 2]);
+        while let Some((i, cell, u, v)) = queue.pop_front() {
             let c = segs[i].centre;
             for (du, dv) in [(1, 0), (-1, 0), (0, 1), (0, -1), (2, 0), (-2, 0), (0, 2), (0, -2)] {
                 let want = [cell[0] + du, cell[1] + dv];
-                if members.iter().any(|m| m.1 == want) {
+                // Never wider than the chart: 6 cells one way, 4 the other.
+                let (nlo, nhi) = ([lo[0].min(want[0]), lo[1].min(want[1])], [hi[0].max(want[0]), hi[1].max(want[1])]);
+                let (sa, sb) = (nhi[0] - nlo[0] + 1, nhi[1] - nlo[1] + 1);
+                let fits = |a: i32, b: i32| a <= max_span[0] && b <= max_span[1];
+                if members.iter().any(|m| m.1 == want) || !(fits(sa, sb) || fits(sb, sa)) {
                     continue;
                 }
                 let pred = [c[0] + du as f32 * u[0] + dv as f32 * v[0], c[1] + du as f32 * u[1] + dv as f32 * v[1]];
@@ -281,15 +293,13 @@ pub fn lattices(segs: &[Segment], min_cells: usize, max_span: [i32; 2]) -> Vec<L
                     let (nu, nv) = if du != 0 { ([d[0] / du as f32, d[1] / du as f32], v) } else { (u, [d[0] / dv as f32, d[1] / dv as f32]) };
                     taken[j] = true;
                     members.push((j, want));
-                    queue.push((j, want, nu, nv));
+                    (lo, hi) = (nlo, nhi);
+                    queue.push_back((j, want, nu, nv));
                 }
             }
         }
         if members.len() < min_cells {
             continue;
-        }
-        for m in &members {
-            used[m.0] = true;
         }
         let (mi, mj) = (members.iter().map(|m| m.1[0]).min().unwrap_or(0), members.iter().map(|m| m.1[1]).min().unwrap_or(0));
         let cells: Vec<([i32; 2], [f32; 2])> = members.iter().map(|&(j, c)| ([c[0] - mi, c[1] - mj], segs[j].centre)).collect();
@@ -310,6 +320,14 @@ pub fn lattices(segs: &[Segment], min_cells: usize, max_span: [i32; 2]) -> Vec<L
             / from.len() as f64)
             .sqrt()
             / pitch;
+        // A lattice of patches lies on one homography to a few hundredths of a pitch; one that
+        // does not is a chance alignment, and its segments stay free for other seeds.
+        if rms > 0.05 {
+            continue;
+        }
+        for m in &members {
+            used[m.0] = true;
+        }
         out.push(Lattice { cells, to_image: h, rms_pitch: rms as f32 });
     }
     out

@@ -167,8 +167,8 @@ pub fn render_scene(cap: &SyntheticCapture) -> Result<SyntheticScene> {
 }
 
 /// Draws the chart card at `corners` (2x2 samples per pixel), Lambertian under irradiance
-/// `flat` = `Cd(+z)`.
-fn draw_chart(img: &mut RgbImage, corners: [[f32; 2]; 4], reference: &Reference, flat: [f32; 3]) -> Result<()> {
+/// `flat` = `Cd(+z)`; `corners` are the card box's (`Reference::box_corners` order).
+pub fn draw_chart(img: &mut RgbImage, corners: [[f32; 2]; 4], reference: &Reference, flat: [f32; 3]) -> Result<()> {
     let to_chart = cv::perspective_transform(corners, reference.box_corners())?;
     let map = |x: f32, y: f32| cv::project(&to_chart, x.into(), y.into()).map(|v| v as f32);
     let [bw, bh] = reference.box_units;

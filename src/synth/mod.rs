@@ -4,6 +4,7 @@
 
 pub mod camera;
 pub mod capture;
+pub mod chart;
 
 use crate::image::{luminance, Mask, RgbImage};
 
