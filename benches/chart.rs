@@ -26,7 +26,7 @@ fn read_photo(path: &Path) -> (RgbImage, Mask) {
     let pixels = img.pixels().map(|p| p.0.map(|v| swatch::io::srgb_decode(f32::from(v) / 255.0))).collect();
     let mut clipped = Mask::filled(w, h, false);
     for (i, p) in img.pixels().enumerate() {
-        clipped.inside[i] = p.0.iter().any(|&v| v == 255);
+        clipped.inside[i] = p.0.contains(&255);
     }
     (RgbImage::from_pixels(w, h, pixels), clipped)
 }
@@ -41,8 +41,8 @@ fn grey_row_gains(photo: &RgbImage, clipped: Option<&Mask>, corners: [[f32; 2]; 
     let patches = chart::read_patches(photo, clipped, corners, &reference, 0.3).expect("patches");
     let g: [f64; 3] = std::array::from_fn(|c| {
         let (mut num, mut den) = (0.0f64, 0.0f64);
-        for i in 18..23 {
-            let (m, r) = (f64::from(patches[i].median[c]), f64::from(reference.patches[i].linear()[c]));
+        for (p, r) in patches[18..23].iter().zip(&reference.patches[18..23]) {
+            let (m, r) = (f64::from(p.median[c]), f64::from(r.linear()[c]));
             num += r * m;
             den += m * m;
         }

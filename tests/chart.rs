@@ -152,9 +152,7 @@ fn a_neutral_residual_above_the_limit_is_a_warning() {
     let clean = read_chart(&photo, None, truth, CornerSource::Given, &reference, &settings, Path::new("clean")).expect("read");
     assert!(clean.warnings.iter().all(|w| !w.contains("off grey")), "{:?}", clean.warnings);
     // Tint neutral 5 (patch 21) by 12 % in blue inside its square.
-    let h = swatch::cv::perspective_transform(reference.patch_area_corners(), truth).expect("h");
     let inv = swatch::cv::perspective_transform(truth, reference.patch_area_corners()).expect("inverse");
-    let _ = h;
     let mut tinted = photo.clone();
     let (x0, y0, s) = reference.patch_square(21);
     for y in 0..photo.height {

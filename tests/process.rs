@@ -105,6 +105,10 @@ fn check_package(pkg: &Path, name: &str, truth: &SyntheticTruth) -> Value {
         let (x, y) = (c[0].as_f64().expect("x") as f32, c[1].as_f64().expect("y") as f32);
         assert!((x - d[0]).abs() < 8.0 && (y - d[1]).abs() < 8.0, "chart corner ({x}, {y}) far from the drawn {d:?}");
     }
+    // Every candidate is kept, with its corners and why; the one used is among the accepted.
+    let candidates = m["chart_candidates"].as_array().expect("chart_candidates");
+    assert!(candidates.iter().any(|c| c["accepted"] == true && c["detector"] == m["chart"]["source"]["detector"]), "{candidates:?}");
+    assert!(candidates.iter().all(|c| c["corners"].as_array().is_some_and(|a| a.len() == 4) && c["reason"].is_string()), "{candidates:?}");
     m
 }
 

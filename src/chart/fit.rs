@@ -219,7 +219,7 @@ pub fn colour_order(patches: &[PatchReading], reference: &Reference, usable: imp
         return None;
     }
     let white = idx.iter().filter(|&&i| i >= FIRST_NEUTRAL).map(|&i| luminance(patches[i].median)).fold(0.0, f32::max);
-    if !(white > 0.0) {
+    if white.is_nan() || white <= 0.0 {
         return None;
     }
     let weight = |i: usize| 1.0 / f64::from(luminance(patches[i].median) + 0.03 * white);

@@ -378,7 +378,7 @@ fn propose_mcc(small: &RgbImage, maps: &[(String, Vec<u8>)], [sx, sy]: [f32; 2],
     // OpenCV's points have pixel centres at integers; swatch's at +0.5.
     let back = |c: [f32; 2]| [(c[0] + 0.5) * sx, (c[1] + 0.5) * sy];
     for (key, bytes) in maps {
-        if let Some(d) = cv::detect_colorchecker(&bytes, small.width, small.height)? {
+        if let Some(d) = cv::detect_colorchecker(bytes, small.width, small.height)? {
             let box_px = d.corners.map(back);
             // mcc's box is the card model; the 24-patch area lies margin_units inside it.
             if let Ok(h) = cv::perspective_transform(reference.box_corners(), box_px) {
@@ -501,7 +501,7 @@ fn evaluate(photo: &RgbImage, clipped: Option<&Mask>, p: &Proposal, reference: &
     if order.residual > settings.max_colour_residual {
         why.push(format!("colours do not follow a ColorChecker's (residual {:.3} after a 3x3 colour fit, limit {:.3})", order.residual, settings.max_colour_residual));
     }
-    if !(grid_rms <= settings.max_grid_rms) {
+    if grid_rms.is_nan() || grid_rms > settings.max_grid_rms {
         why.push(format!("patch centres off one flat 6 x 4 grid (rms {grid_rms:.3} pitch, limit {:.3}; {patches_refined} patches with four edges)", settings.max_grid_rms));
     }
     if runner_up.is_finite() && order.residual > 0.8 * runner_up {
@@ -532,6 +532,9 @@ fn usable_patch(p: &PatchReading, settings: &ChartSettings) -> bool {
     p.samples > 0 && (p.clipped as f32) <= settings.max_clipped_fraction * p.samples as f32 && p.median.iter().all(|&v| v > 0.0 && v.is_finite())
 }
 
+/// One corner order's score, corners, patches and colour check.
+type Oriented = (f32, [[f32; 2]; 4], Vec<PatchReading>, fit::ColourOrder);
+
 /// Reads the chart at `corners` (the 24-patch area; any starting corner, either winding: the
 /// orientation whose colours follow the reference's order best is taken) and derives the
 /// gains. Refused (no reading, a warning) when no orientation passes the colour-order check.
@@ -545,7 +548,7 @@ pub fn read_chart(
     path: &Path,
 ) -> Result<ChartOutcome> {
     let usable = |r: &PatchReading| usable_patch(r, settings);
-    let mut best: Option<(f32, [[f32; 2]; 4], Vec<PatchReading>, fit::ColourOrder)> = None;
+    let mut best: Option<Oriented> = None;
     for mirrored in [false, true] {
         for start in 0..4 {
             let oriented: [[f32; 2]; 4] = std::array::from_fn(|k| corners[if mirrored { (4 + start - k) % 4 } else { (start + k) % 4 }]);
