@@ -155,7 +155,10 @@ pub fn render_scene(cap: &SyntheticCapture) -> Result<SyntheticScene> {
         let lean = 0.03 * ch;
         let corners = [[left, top], [left + cw, top + lean], [left + cw, top + ch - lean], [left, top + ch]];
         draw_chart(&mut img, corners, &reference, flat)?;
-        Some(corners.map(|[x, y]| [x * k as f32, y * k as f32]))
+        // `[chart] corners` are the 24-patch area's, inside the card's box.
+        let to_image = cv::perspective_transform(reference.box_corners(), corners)?;
+        let area = reference.patch_area_corners().map(|[u, v]| cv::project(&to_image, u.into(), v.into()).map(|c| c as f32));
+        Some(area.map(|[x, y]| [x * k as f32, y * k as f32]))
     } else {
         None
     };
@@ -164,8 +167,8 @@ pub fn render_scene(cap: &SyntheticCapture) -> Result<SyntheticScene> {
 }
 
 /// Draws the chart card at `corners` (2x2 samples per pixel), Lambertian under irradiance
-/// `flat` = `Cd(+z)`.
-fn draw_chart(img: &mut RgbImage, corners: [[f32; 2]; 4], reference: &Reference, flat: [f32; 3]) -> Result<()> {
+/// `flat` = `Cd(+z)`; `corners` are the card box's (`Reference::box_corners` order).
+pub fn draw_chart(img: &mut RgbImage, corners: [[f32; 2]; 4], reference: &Reference, flat: [f32; 3]) -> Result<()> {
     let to_chart = cv::perspective_transform(corners, reference.box_corners())?;
     let map = |x: f32, y: f32| cv::project(&to_chart, x.into(), y.into()).map(|v| v as f32);
     let [bw, bh] = reference.box_units;
