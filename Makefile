@@ -2,6 +2,9 @@
 # Each installs the system packages first when they are missing (scripts/setup.sh).
 
 CARGO ?= cargo
+# Where cargo puts its builds: CARGO_TARGET_DIR when set (as cargo itself reads it), else target/.
+TARGET_DIR := $(if $(CARGO_TARGET_DIR),$(CARGO_TARGET_DIR),target)
+SWATCH := $(TARGET_DIR)/release/swatch
 
 .PHONY: setup build demo test bench clean
 
@@ -14,8 +17,8 @@ build: setup
 # Runs the station daemon once over the bundled sample inbox (tests/data: a bracketed capture
 # with a colour chart and a merged-HDR one) and says where the packages are.
 demo: build
-	./target/release/swatch watch --once --inbox tests/data --outbox out
-	@echo "material packages written to out/bracketed_capture/ and out/sample_capture/ (journal: out/journal.jsonl; summary: ./target/release/swatch status out)"
+	$(SWATCH) watch --once --inbox tests/data --outbox out
+	@echo "material packages written to out/bracketed_capture/ and out/sample_capture/ (journal: out/journal.jsonl; summary: $(SWATCH) status out)"
 
 # The whole test suite (tests that need ../shared skip with a message when it is absent).
 test: setup

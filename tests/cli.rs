@@ -290,3 +290,32 @@ fn a_polygon_region_of_interest_works_like_a_mask() {
     std::fs::write(cap.join("capture.toml"), "[exemplar]\npolygon = [[1, 2], [3, 4]]\n[probe]\nkind = \"equirect\"\n").unwrap();
     assert_fails(&swatch(&["estimate", cap.to_str().unwrap(), "--out", out.to_str().unwrap()]), &["capture.toml", "three"]);
 }
+
+/// `make demo` / `make test` run the binary cargo built, wherever CARGO_TARGET_DIR puts it
+/// (`make -n` prints the recipes without running them).
+#[test]
+fn makefile_honours_cargo_target_dir() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dry_run = |target_dir: Option<&str>| -> Option<String> {
+        let mut cmd = Command::new("make");
+        cmd.current_dir(root).args(["-n", "demo", "test"]).env_remove("CARGO_TARGET_DIR").env_remove("MAKEFLAGS");
+        if let Some(t) = target_dir {
+            cmd.env("CARGO_TARGET_DIR", t);
+        }
+        let o = cmd.output().ok()?;
+        assert!(o.status.success(), "make -n failed: {}", stderr(&o));
+        Some(String::from_utf8_lossy(&o.stdout).into_owned())
+    };
+    let Some(default) = dry_run(None) else {
+        eprintln!("skipped: `make` is not installed");
+        return;
+    };
+    assert!(default.contains("target/release/swatch watch --once"), "{default}");
+    let elsewhere = dry_run(Some("/tmp/elsewhere-target")).expect("make ran once already");
+    assert!(elsewhere.contains("/tmp/elsewhere-target/release/swatch watch --once"), "{elsewhere}");
+    assert!(elsewhere.contains("cargo test --release"), "{elsewhere}");
+    for line in elsewhere.lines() {
+        let stray = line.replace("/tmp/elsewhere-target/", "");
+        assert!(!stray.contains("target/"), "recipe line ignores CARGO_TARGET_DIR: {line}");
+    }
+}
