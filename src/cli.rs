@@ -380,12 +380,14 @@ fn run_merge(a: MergeArgs) -> Result<()> {
         None => Default::default(),
     };
     let mut set = hdr::read_brackets(&a.brackets, &exposures)?;
+    let t_read = t0.elapsed();
     if set.depth() == hdr::brackets::BitDepth::Sixteen && (a.response.is_some() || a.save_response.is_some()) {
         return Err(Error::Usage(
             "16-bit brackets are taken as linear and have no response curve: drop --response / --save-response".into(),
         ));
     }
     let offsets = if a.no_align { Vec::new() } else { hdr::align::align(&mut set, &AlignSettings::default())? };
+    let t_align = t0.elapsed();
     let response = match (&a.response, set.depth()) {
         (Some(p), _) => Some(Response::load(p)?),
         (None, hdr::brackets::BitDepth::Eight) => {
@@ -397,18 +399,28 @@ fn run_merge(a: MergeArgs) -> Result<()> {
         }
         (None, hdr::brackets::BitDepth::Sixteen) => None,
     };
+    let t_response = t0.elapsed();
     let merged = hdr::merge(&set, response.as_ref(), &MergeSettings::mode(a.mode))?;
+    let t_merge = t0.elapsed();
     io::write_exr(&a.out, &merged.image)?;
+    let t_write = t0.elapsed();
     let moved = offsets.iter().filter(|&&o| o != (0, 0)).count();
+    let ms = |d: std::time::Duration| d.as_millis();
     println!(
-        "merged {} brackets {}x{} ({:?}, {} aligned with an offset, {} pixels clipped in every bracket) in {} ms -> {}",
+        "merged {} brackets {}x{} ({:?}, {} aligned with an offset, {} pixels clipped in every bracket) in {} ms \
+         (read {}, align {}, response {}, merge {}, write {}) -> {}",
         set.brackets().len(),
         set.width(),
         set.height(),
         a.mode,
         moved,
         merged.clipped_pixels,
-        t0.elapsed().as_millis(),
+        ms(t_write),
+        ms(t_read),
+        ms(t_align - t_read),
+        ms(t_response - t_align),
+        ms(t_merge - t_response),
+        ms(t_write - t_merge),
         a.out.display()
     );
     for w in &merged.warnings {

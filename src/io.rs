@@ -9,10 +9,13 @@ use std::fs::{self, File};
 use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
-use exr::prelude::{self as x, ReadChannels as _, ReadLayers as _, WritableImage as _};
+use exr::prelude::{self as x, ReadChannels as _, ReadLayers as _};
 
 use crate::error::{Error, Result};
 use crate::image::{Mask, RgbImage};
+
+mod exr_zip;
+pub use exr_zip::{DEFLATE_LEVEL as EXR_DEFLATE_LEVEL, TILE as EXR_TILE};
 
 /// File extensions [`read_radiance`] accepts, for error messages.
 const RADIANCE_EXTENSIONS: &str = ".exr (OpenEXR) and .hdr (Radiance RGBE)";
@@ -208,17 +211,12 @@ pub fn read_mask(path: &Path) -> Result<Mask> {
     Ok(Mask { width, height, inside })
 }
 
-/// Writes `img` as a float32 R,G,B OpenEXR file with ZIP compression, atomically.
+/// Writes `img` as a float32 R,G,B OpenEXR file (64 x 64 tiles, ZIP compression, tiles
+/// compressed in parallel; see [`EXR_TILE`], [`EXR_DEFLATE_LEVEL`]), atomically.
 pub fn write_exr(path: &Path, img: &RgbImage) -> Result<()> {
     check_size(path, img.width, img.height)?;
-    let channels = x::SpecificChannels::rgb(|x::Vec2(px, py): x::Vec2<usize>| {
-        let [r, g, b] = img.get(px, py);
-        (r, g, b)
-    });
-    let encoding = x::Encoding { compression: x::Compression::ZIP16, ..x::Encoding::default() };
-    let exr_image = x::Image::from_encoded_channels((img.width, img.height), encoding, channels);
     write_atomically(path, |out| {
-        exr_image.write().to_buffered(out).map_err(|e| exr_error(path, "writing", e))
+        exr_zip::write_rgb_f32(out, img.width, img.height, &img.pixels).map_err(|e| exr_error(path, "writing", e))
     })
 }
 
