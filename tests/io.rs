@@ -470,3 +470,73 @@ fn srgb_closed_form() {
         assert!((srgb_decode(e) - x).abs() <= 1e-6, "decode(encode({x})) = {}", srgb_decode(e));
     }
 }
+
+/// Several 64 x 64 tiles, partial edge tiles, extremes, and one tile of bit noise that deflate
+/// cannot shrink (stored raw, as OpenEXR's ZIP allows).
+fn tiles_with_noise(width: usize, height: usize) -> RgbImage {
+    let mut img = gradient(width, height);
+    let mut state = 0x2545_f491_4f6c_dd1d_u64;
+    for y in 0..64.min(height) {
+        for x in 0..64.min(width) {
+            let mut sample = || {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                // Random sign and mantissa, exponent 2^-20 .. 2^43: finite, every bit in use.
+                let bits = (state as u32 & 0x807f_ffff) | ((107 + (state >> 40) as u32 % 64) << 23);
+                f32::from_bits(bits)
+            };
+            *img.get_mut(x, y) = [sample(), sample(), sample()];
+        }
+    }
+    *img.get_mut(width - 1, height - 1) = [f32::MAX, f32::MIN_POSITIVE, 0.0];
+    img
+}
+
+#[test]
+fn written_exr_reads_bit_exact_in_oiiotool() {
+    let dir = scratch("tiles-oiio");
+    let path = dir.join("tiles.exr");
+    let img = tiles_with_noise(150, 70);
+    write_exr(&path, &img).expect("write");
+    // oiiotool decodes our tiles and stores them uncompressed, which the exr crate reads back.
+    let decoded = dir.join("decoded.exr");
+    oiiotool(&[path_str(&path), "-d", "float", "--compression", "none", "-o", path_str(&decoded)]);
+    assert_eq!(read_radiance(&decoded).expect("read oiiotool's copy"), img);
+    assert_eq!(read_radiance(&path).expect("read ours"), img);
+}
+
+#[test]
+fn written_exr_reads_bit_exact_in_opencv() {
+    let dir = scratch("tiles-opencv");
+    let path = dir.join("tiles.exr");
+    let img = tiles_with_noise(150, 70);
+    write_exr(&path, &img).expect("write");
+    let raw = dir.join("opencv.f32");
+    let script = "import sys\ntry:\n    import cv2, numpy as np\nexcept ImportError as e:\n    sys.exit('MISSING: ' + str(e))\n\
+                  img = cv2.imread(sys.argv[1], cv2.IMREAD_UNCHANGED)\nassert img is not None, 'cv2.imread returned None'\n\
+                  assert img.dtype == np.float32, img.dtype\nnp.ascontiguousarray(img[:, :, ::-1], dtype='<f4').tofile(sys.argv[2])\n";
+    let run = match std::process::Command::new("/usr/bin/python3")
+        .env("OPENCV_IO_ENABLE_OPENEXR", "1")
+        .args(["-c", script, path_str(&path), path_str(&raw)])
+        .output()
+    {
+        Ok(run) => run,
+        Err(e) => {
+            eprintln!("skipped: cannot run /usr/bin/python3 ({e}); `make setup` installs python3-opencv");
+            return;
+        }
+    };
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    if stderr.contains("MISSING:") {
+        eprintln!("skipped: /usr/bin/python3 lacks cv2/numpy ({stderr}); `make setup` installs python3-opencv");
+        return;
+    }
+    assert!(run.status.success(), "OpenCV could not read {}: {stderr}", path.display());
+    let bytes = std::fs::read(&raw).expect("OpenCV's samples");
+    assert_eq!(bytes.len(), img.width * img.height * 12, "OpenCV read a different size");
+    let got: Vec<f32> = bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    let want: Vec<f32> = img.pixels.iter().flatten().copied().collect();
+    let differing = got.iter().zip(&want).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+    assert_eq!(differing, 0, "{differing} samples differ from what was written");
+}

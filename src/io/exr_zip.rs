@@ -164,4 +164,27 @@ mod tests {
             assert_eq!(predicted_tile_bytes(&pixels, width, origin, size), predictor_by_definition(&raw), "tile at {origin:?}");
         }
     }
+
+    #[test]
+    fn incompressible_tile_is_stored_raw_and_a_smooth_one_compressed() {
+        let width = 64;
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let noise: Vec<[f32; 3]> = (0..width * 64)
+            .map(|_| {
+                let mut s = || {
+                    state ^= state << 13;
+                    state ^= state >> 7;
+                    state ^= state << 17;
+                    f32::from_bits((state as u32 & 0x807f_ffff) | ((100 + (state >> 40) as u32 % 50) << 23))
+                };
+                [s(), s(), s()]
+            })
+            .collect();
+        let smooth: Vec<[f32; 3]> = (0..width * 64).map(|i| [i as f32, 1.0, 0.5]).collect();
+        let mut compressor = libdeflater::Compressor::new(libdeflater::CompressionLvl::new(DEFLATE_LEVEL).expect("level"));
+        let stored = compress_tile(&mut compressor, &noise, width, (0, 0), (64, 64));
+        assert_eq!(stored, tile_bytes(&noise, width, (0, 0), (64, 64)));
+        let packed = compress_tile(&mut compressor, &smooth, width, (0, 0), (64, 64));
+        assert!(packed.len() < 64 * 64 * 12 / 4, "smooth tile compressed to {} bytes", packed.len());
+    }
 }
