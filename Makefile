@@ -31,6 +31,7 @@ bench: setup
 	$(CARGO) bench --bench devset
 	$(CARGO) bench --bench estimate
 	$(CARGO) bench --bench hdr
+	$(CARGO) bench --bench merge_files
 	$(CARGO) bench --bench process
 	$(CARGO) bench --bench mesostructure
 	$(CARGO) bench --bench watch

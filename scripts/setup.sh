@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs what swatch needs on a fresh Debian machine (run as root or with sudo):
 # OpenCV 4.6 with contrib (the Rust bindings are generated against it, with clang),
-# openimageio-tools (oiiotool checks our EXRs) and python3-opencv (reference in tests).
+# openimageio-tools (oiiotool checks our EXRs), python3-opencv (reference in tests), piexif
+# and exiftool (EXIF written by other tools, in tests).
 set -euo pipefail
 need=()
 dpkg -s libopencv-dev >/dev/null 2>&1 || need+=(libopencv-dev)
@@ -11,6 +12,9 @@ dpkg -s libclang-dev >/dev/null 2>&1 || need+=(libclang-dev)
 dpkg -s openimageio-tools >/dev/null 2>&1 || need+=(openimageio-tools)
 dpkg -s python3-opencv >/dev/null 2>&1 || need+=(python3-opencv)
 dpkg -s python3-numpy >/dev/null 2>&1 || need+=(python3-numpy)
+# EXIF as other tools write it (tests/exif.rs): Python's piexif and exiftool
+dpkg -s python3-piexif >/dev/null 2>&1 || need+=(python3-piexif)
+dpkg -s libimage-exiftool-perl >/dev/null 2>&1 || need+=(libimage-exiftool-perl)
 # the benchmark's speed-against-error plot draws its text with DejaVu Sans
 dpkg -s fonts-dejavu-core >/dev/null 2>&1 || need+=(fonts-dejavu-core)
 if [ ${#need[@]} -gt 0 ]; then

@@ -145,9 +145,16 @@ impl CaptureSpec {
                 return Err(Error::invalid(path, "[exemplar] frontal window must have a positive width and height"));
             }
         }
+        let (shortest, longest) = crate::hdr::brackets::EXPOSURE_SECONDS_RANGE;
         for (name, t) in &self.exposures {
-            if !(t.is_finite() && *t > 0.0) {
-                return Err(Error::invalid(path, format!("[exposures] \"{name}\" = {t}: exposure times must be positive seconds")));
+            if !(*t >= shortest && *t <= longest) {
+                return Err(Error::invalid(
+                    path,
+                    format!(
+                        "[exposures] \"{name}\" = {}: exposure times must be positive seconds, {shortest:e} to {longest}",
+                        crate::hdr::brackets::seconds_text(*t)
+                    ),
+                ));
             }
         }
         Ok(())

@@ -665,3 +665,66 @@ fn swatch_merge_writes_an_exr_and_names_a_bad_bracket() {
     assert!(!o.status.success());
     assert!(stderr.contains("IMG_0003.jpg") && stderr.contains("truncated JPEG"), "{stderr}");
 }
+
+#[test]
+fn brackets_of_one_exposure_are_an_error_naming_the_files() {
+    // Same EXIF on three different frames.
+    let dir = scratch("hdr-same-exposure");
+    let shot = default_shots()[1];
+    for (i, rel) in [0.25, 1.0, 4.0].iter().enumerate() {
+        let codes = render_codes(shot.relative() * rel, (0.0, 0.0), 60 + i as u64);
+        write_jpeg(&dir.join(format!("IMG_{:04}.jpg", i + 1)), W, H, &codes, Some(exif_for(&shot)));
+    }
+    let err = read_brackets(&dir, &no_overrides()).expect_err("same exposure").to_string();
+    assert!(err.contains("these brackets all have the same exposure"), "{err}");
+    assert!(["IMG_0001.jpg", "IMG_0002.jpg", "IMG_0003.jpg"].iter().all(|f| err.contains(f)), "{err}");
+
+    // One photo copied under three different EXIF times.
+    let dir = scratch("hdr-same-pixels");
+    let codes = render_codes(shot.relative(), (0.0, 0.0), 70);
+    for (i, s) in default_shots().iter().take(3).enumerate() {
+        write_jpeg(&dir.join(format!("IMG_{:04}.jpg", i + 1)), W, H, &codes, Some(exif_for(s)));
+    }
+    let err = read_brackets(&dir, &no_overrides()).expect_err("same pixels").to_string();
+    assert!(err.contains("identical pixels") && err.contains("IMG_0001.jpg") && err.contains("IMG_0003.jpg"), "{err}");
+}
+
+#[test]
+fn exposure_ratios_that_disagree_with_brightness_are_a_warning() {
+    // Shot two stops apart, as the EXIF says: no warning.
+    let shots = [Shot { t: (1, 500), n: 8.0, iso: 100 }, Shot { t: (4, 500), n: 8.0, iso: 100 }];
+    let dir = scratch("hdr-ratio-right");
+    write_brackets(&dir, &shots, &[], 80);
+    let set = read_brackets(&dir, &no_overrides()).expect("read");
+    assert!(set.warnings().iter().all(|w| !w.contains("as bright as")), "{:?}", set.warnings());
+
+    // Shot two stops apart, the EXIF of the second claiming six: 16x off.
+    let dir = scratch("hdr-ratio-wrong");
+    for (i, (s, claimed)) in shots.iter().zip([shots[0], Shot { t: (64, 500), n: 8.0, iso: 100 }]).enumerate() {
+        let codes = render_codes(s.relative(), (0.0, 0.0), 90 + i as u64);
+        write_jpeg(&dir.join(format!("IMG_{:04}.jpg", i + 1)), W, H, &codes, Some(exif_for(&claimed)));
+    }
+    let set = read_brackets(&dir, &no_overrides()).expect("still mergeable");
+    let warning = set.warnings().iter().find(|w| w.contains("as bright as")).unwrap_or_else(|| panic!("no ratio warning: {:?}", set.warnings()));
+    assert!(warning.contains("IMG_0001.jpg") && warning.contains("IMG_0002.jpg") && warning.contains("64.00x"), "{warning}");
+}
+
+#[test]
+fn absurd_exposure_overrides_are_an_error_naming_the_key() {
+    let dir = scratch("hdr-absurd");
+    let mut overrides = BTreeMap::new();
+    for (i, s) in default_shots().iter().take(2).enumerate() {
+        let name = format!("shot{i}.png");
+        let codes = render_codes(s.relative(), (0.0, 0.0), 100 + i as u64);
+        image::RgbImage::from_raw(W as u32, H as u32, codes).expect("buffer").save(dir.join(&name)).expect("write PNG");
+        overrides.insert(name, if i == 0 { 1e308 } else { s.relative() });
+    }
+    expect_error(read_brackets(&dir, &overrides), "shot0.png", "[exposures] \"shot0.png\" = 1e308");
+
+    // The same value in capture.toml is refused when the file is loaded.
+    let toml = dir.join("capture.toml");
+    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sample_capture/capture.toml")).expect("sample capture.toml");
+    std::fs::write(&toml, format!("{text}\n[exposures]\n\"shot0.png\" = 1e308\n")).expect("write capture.toml");
+    let err = swatch::capture::CaptureSpec::load(&toml).expect_err("absurd exposure").to_string();
+    assert!(err.contains("[exposures] \"shot0.png\" = 1e308") && err.contains("capture.toml"), "{err}");
+}

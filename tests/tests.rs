@@ -5,6 +5,7 @@ mod util;
 mod cli;
 mod cv;
 mod estimate;
+mod exif;
 mod hdr;
 mod io;
 mod lobe;

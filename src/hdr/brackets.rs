@@ -43,6 +43,29 @@ pub const SATURATION_CODE: u8 = 250;
 /// channel; a set whose every bracket is clipped carries no radiance and is refused.
 pub const CLIPPED_FRACTION: f64 = 0.99;
 
+/// Shortest and longest exposure time accepted, seconds (from `[exposures]` or EXIF): a
+/// microsecond to a day. Outside it a value is a typing or EXIF error, not a photograph, and
+/// would overflow the merge's arithmetic.
+pub const EXPOSURE_SECONDS_RANGE: (f64, f64) = (1e-6, 86_400.0);
+
+/// Two brackets whose relative exposures differ by less than this factor count as having the
+/// same exposure (EXIF rounds 1/64 s to 1/60 s, 3 %; a third of a stop is 26 %).
+pub const SAME_EXPOSURE_FACTOR: f64 = 1.05;
+
+/// Neighbouring brackets whose brightness ratio (median over pixels well exposed in both, the
+/// codes linearised by the sRGB curve for 8-bit files, linear for 16-bit ones) disagrees with
+/// their exposure ratio by more than this factor (one stop) get a warning: their EXIF or
+/// `[exposures]` times are probably wrong. The sRGB curve stands in for the unknown camera
+/// curve, which makes the measured ratio approximate, hence the wide factor.
+pub const RATIO_DISAGREEMENT_FACTOR: f64 = 2.0;
+
+/// 8-bit codes between which a sample counts as well exposed for the ratio check (16-bit:
+/// times 257).
+const RATIO_CHECK_CODES: (u8, u8) = (24, 230);
+
+/// Samples (every n-th pixel's three channels) the ratio check looks at, at most.
+const RATIO_CHECK_SAMPLES: usize = 300_000;
+
 /// Sample depth of a bracket.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BitDepth {
@@ -242,8 +265,17 @@ impl BracketSet {
                 ));
             }
             let e = &b.exposure;
-            if !(e.seconds.is_finite() && e.seconds > 0.0) {
-                return Err(Error::invalid(&b.path, format!("exposure time must be positive seconds, got {}", e.seconds)));
+            let (shortest, longest) = EXPOSURE_SECONDS_RANGE;
+            if !(e.seconds >= shortest && e.seconds <= longest) {
+                let from = match e.source {
+                    ExposureSource::Override => format!("[exposures] \"{}\" = {}", b.name(), seconds_text(e.seconds)),
+                    ExposureSource::Exif => format!("EXIF ExposureTime {} s", seconds_text(e.seconds)),
+                    ExposureSource::Given => format!("exposure time {} s", seconds_text(e.seconds)),
+                };
+                return Err(Error::invalid(
+                    &b.path,
+                    format!("{from} is not a photographic exposure: times must be {shortest:e} to {longest} seconds"),
+                ));
             }
             for (what, v) in [("FNumber", e.f_number), ("ISO", e.iso)] {
                 if let Some(v) = v {
@@ -287,7 +319,8 @@ impl BracketSet {
             ));
         }
 
-        let mut warnings = Vec::new();
+        check_exposures_differ(&brackets)?;
+        let mut warnings = exposure_ratio_warnings(&brackets);
         let wb: Vec<Option<u32>> = brackets.iter().map(|b| b.exposure.white_balance).collect();
         if wb.iter().flatten().any(|&w| w == 0) {
             warnings.push("brackets were shot with auto white balance (EXIF WhiteBalance = 0): each may carry its own colour cast".into());
@@ -342,6 +375,110 @@ impl BracketSet {
     }
 }
 
+/// `seconds` as a person would type it: plain from 1e-4 to 1e6, in exponent form outside.
+pub fn seconds_text(seconds: f64) -> String {
+    if (1e-4..1e6).contains(&seconds.abs()) || seconds == 0.0 {
+        format!("{seconds}")
+    } else {
+        format!("{seconds:e}")
+    }
+}
+
+/// The brackets' names, comma-separated.
+fn names(brackets: &[Bracket]) -> String {
+    brackets.iter().map(Bracket::name).collect::<Vec<_>>().join(", ")
+}
+
+/// Errors when every bracket has the same exposure (within [`SAME_EXPOSURE_FACTOR`]) or the
+/// same pixels: such a set has no dynamic range to merge. `brackets` are sorted darkest first.
+fn check_exposures_differ(brackets: &[Bracket]) -> Result<()> {
+    let (first, last) = (&brackets[0], &brackets[brackets.len() - 1]);
+    if last.exposure.relative() < first.exposure.relative() * SAME_EXPOSURE_FACTOR {
+        return Err(Error::invalid(
+            &first.path,
+            format!(
+                "these brackets all have the same exposure ({}): {}; bracket the shutter time, or give the real times under [exposures] in capture.toml if the EXIF is wrong",
+                first.exposure.describe(),
+                names(brackets)
+            ),
+        ));
+    }
+    if brackets.iter().all(|b| b.codes == first.codes) {
+        return Err(Error::invalid(
+            &first.path,
+            format!("these brackets all have identical pixels: {}; they are copies of one photo, not exposures of different lengths", names(brackets)),
+        ));
+    }
+    Ok(())
+}
+
+/// Warnings for neighbouring brackets (darkest first) that share an exposure, or whose
+/// brightness ratio disagrees with their exposure ratio by more than
+/// [`RATIO_DISAGREEMENT_FACTOR`].
+fn exposure_ratio_warnings(brackets: &[Bracket]) -> Vec<String> {
+    let mut warnings = Vec::new();
+    for pair in brackets.windows(2) {
+        let (dark, bright) = (&pair[0], &pair[1]);
+        let expected = bright.exposure.relative() / dark.exposure.relative();
+        if expected < SAME_EXPOSURE_FACTOR {
+            warnings.push(format!(
+                "{} and {} have the same exposure ({}): one of them adds no range",
+                dark.name(),
+                bright.name(),
+                dark.exposure.describe()
+            ));
+            continue;
+        }
+        let Some(measured) = brightness_ratio(dark, bright) else { continue };
+        if measured > expected * RATIO_DISAGREEMENT_FACTOR || measured < expected / RATIO_DISAGREEMENT_FACTOR {
+            warnings.push(format!(
+                "{} is {measured:.2}x as bright as {} but their exposures ({} and {}) say {expected:.2}x (more than {RATIO_DISAGREEMENT_FACTOR}x off): check their EXIF or [exposures] times",
+                bright.name(),
+                dark.name(),
+                bright.exposure.describe(),
+                dark.exposure.describe()
+            ));
+        }
+    }
+    warnings
+}
+
+/// Median over samples well exposed in both brackets of `bright / dark` in linear units (8-bit
+/// codes through the sRGB curve, 16-bit codes as they are); `None` with fewer than 1000 such
+/// samples.
+fn brightness_ratio(dark: &Bracket, bright: &Bracket) -> Option<f64> {
+    let pixels = dark.width * dark.height;
+    let step = pixels.div_ceil(RATIO_CHECK_SAMPLES / 3).max(1);
+    let (lo, hi) = RATIO_CHECK_CODES;
+    let mut ratios: Vec<f32> = match (&dark.codes, &bright.codes) {
+        (Codes::Eight(d), Codes::Eight(b)) => {
+            let linear: Vec<f32> = (0..=255u8).map(|c| crate::io::srgb_decode(f32::from(c) / 255.0)).collect();
+            (0..pixels)
+                .step_by(step)
+                .flat_map(|p| (0..3).map(move |c| 3 * p + c))
+                .filter(|&i| (lo..=hi).contains(&d[i]) && (lo..=hi).contains(&b[i]))
+                .map(|i| linear[usize::from(b[i])] / linear[usize::from(d[i])])
+                .collect()
+        }
+        (Codes::Sixteen(d), Codes::Sixteen(b)) => {
+            let (lo, hi) = (u16::from(lo) * 257, u16::from(hi) * 257);
+            (0..pixels)
+                .step_by(step)
+                .flat_map(|p| (0..3).map(move |c| 3 * p + c))
+                .filter(|&i| (lo..=hi).contains(&d[i]) && (lo..=hi).contains(&b[i]))
+                .map(|i| f32::from(b[i]) / f32::from(d[i]))
+                .collect()
+        }
+        _ => return None,
+    };
+    if ratios.len() < 1000 {
+        return None;
+    }
+    let mid = ratios.len() / 2;
+    let (_, median, _) = ratios.select_nth_unstable_by(mid, f32::total_cmp);
+    Some(f64::from(*median))
+}
+
 fn depth_name(d: BitDepth) -> &'static str {
     match d {
         BitDepth::Eight => "8-bit samples",
@@ -376,21 +513,30 @@ pub fn read_bracket_files(paths: &[PathBuf], overrides: &BTreeMap<String, f64>) 
     if let [only] = paths {
         return Err(Error::invalid(only, "only one bracket: an HDR merge needs at least two exposures of the same view"));
     }
-    let read: Vec<Result<Bracket>> = paths
+    let read: Vec<Result<(Bracket, Vec<String>)>> = paths
         .par_iter()
         .map(|p| {
             let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            read_bracket(p, overrides.get(&name).copied())
+            let mut notes = Vec::new();
+            read_bracket_noting(p, overrides.get(&name).copied(), &mut notes).map(|b| (b, notes))
         })
         .collect();
     // The first failure in file order, so the message does not depend on thread timing.
-    let brackets = read.into_iter().collect::<Result<Vec<_>>>()?;
-    BracketSet::new(brackets)
+    let (brackets, notes): (Vec<Bracket>, Vec<Vec<String>>) = read.into_iter().collect::<Result<Vec<_>>>()?.into_iter().unzip();
+    let mut set = BracketSet::new(brackets)?;
+    set.warnings.extend(notes.into_iter().flatten());
+    Ok(set)
 }
 
 /// Reads one bracket file; `override_seconds` (from `[exposures]`) replaces its EXIF exposure
-/// time.
+/// time. What was wrong with its EXIF is dropped: [`read_bracket_files`] keeps it as warnings.
 pub fn read_bracket(path: &Path, override_seconds: Option<f64>) -> Result<Bracket> {
+    read_bracket_noting(path, override_seconds, &mut Vec::new())
+}
+
+/// [`read_bracket`], adding what was wrong with the file's EXIF to `notes` (one line each,
+/// naming the file).
+fn read_bracket_noting(path: &Path, override_seconds: Option<f64>, notes: &mut Vec<String>) -> Result<Bracket> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, "reading", e))?;
     if bytes.is_empty() {
         return Err(Error::invalid(path, "file is empty (0 bytes)"));
@@ -430,7 +576,7 @@ pub fn read_bracket(path: &Path, override_seconds: Option<f64>) -> Result<Bracke
             ))
         }
     };
-    let exposure = read_exposure(path, &bytes, override_seconds)?;
+    let exposure = read_exposure(path, &bytes, override_seconds, notes)?;
     Ok(Bracket { path: path.to_path_buf(), width, height, codes, exposure, offset: (0, 0) })
 }
 
@@ -448,30 +594,14 @@ fn check_jpeg_complete(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// The exposure of one file: `[exposures]` or EXIF `ExposureTime` for the time, EXIF for the
-/// rest.
-fn read_exposure(path: &Path, bytes: &[u8], override_seconds: Option<f64>) -> Result<Exposure> {
-    use exif::{In, Tag};
-    let parsed = exif::Reader::new().read_from_container(&mut Cursor::new(bytes));
-    let (fields, exif_problem) = match parsed {
-        Ok(e) => (Some(e), None),
-        Err(exif::Error::NotFound(_)) => (None, Some("the file has no EXIF data".to_string())),
-        Err(e) => (None, Some(format!("its EXIF data is unreadable ({e})"))),
-    };
-    let rational = |tag: Tag| -> Option<f64> {
-        let f = fields.as_ref()?.get_field(tag, In::PRIMARY)?;
-        match &f.value {
-            exif::Value::Rational(v) => v.first().map(|r| r.to_f64()),
-            exif::Value::SRational(v) => v.first().map(|r| r.to_f64()),
-            _ => None,
-        }
-    };
-    let uint = |tag: Tag| -> Option<u32> { fields.as_ref()?.get_field(tag, In::PRIMARY)?.value.get_uint(0) };
-    // A lens without electronic contacts records FNumber 0: unknown, not an error.
-    let f_number = rational(Tag::FNumber).filter(|n| n.is_finite() && *n > 0.0);
-    let iso = uint(Tag::PhotographicSensitivity).filter(|&i| i > 0).map(f64::from);
-    let white_balance = uint(Tag::WhiteBalance);
+/// rest (read leniently, [`crate::hdr::exif`]); what was wrong with the EXIF goes to `notes`.
+fn read_exposure(path: &Path, bytes: &[u8], override_seconds: Option<f64>, notes: &mut Vec<String>) -> Result<Exposure> {
+    let exif = crate::hdr::exif::read_exif_exposure(bytes);
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let (seconds, source) = match (override_seconds, rational(Tag::ExposureTime)) {
+    // A lens without electronic contacts records FNumber 0: unknown, not an error.
+    let f_number = exif.f_number.filter(|n| n.is_finite() && *n > 0.0);
+    let iso = exif.iso.filter(|&i| i.is_finite() && i > 0.0);
+    let (seconds, source) = match (override_seconds, exif.exposure_time) {
         (Some(t), _) => (t, ExposureSource::Override),
         (None, Some(t)) if t.is_finite() && t > 0.0 => (t, ExposureSource::Exif),
         (None, Some(t)) => {
@@ -481,12 +611,20 @@ fn read_exposure(path: &Path, bytes: &[u8], override_seconds: Option<f64>) -> Re
             ))
         }
         (None, None) => {
-            let why = exif_problem.unwrap_or_else(|| "its EXIF has no ExposureTime".into());
+            let mut why = exif.absent.clone().unwrap_or_else(|| "its EXIF has no ExposureTime".into());
+            if !exif.problems.is_empty() {
+                why = format!("{why} ({})", exif.problems.join("; "));
+            }
             return Err(Error::invalid(
                 path,
                 format!("no exposure time: {why}; give it under [exposures] in capture.toml (\"{name}\" = SECONDS)"),
             ));
         }
     };
-    Ok(Exposure { seconds, f_number, iso, white_balance, source })
+    // Problems only matter where EXIF was used: an override of the time leaves FNumber / ISO.
+    let used_exif = source == ExposureSource::Exif || f_number.is_some() || iso.is_some();
+    if used_exif {
+        notes.extend(exif.problems.iter().map(|p| format!("{name}: {p}")));
+    }
+    Ok(Exposure { seconds, f_number, iso, white_balance: exif.white_balance, source })
 }

@@ -31,6 +31,7 @@
 
 pub mod align;
 pub mod brackets;
+pub mod exif;
 pub mod merge;
 pub mod response;
 
