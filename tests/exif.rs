@@ -139,7 +139,7 @@ impl Tiff {
         let exif_at = 8 + 2 + 12 * n0 + 4;
         let data_at = exif_at + 2 + 12 * self.exif.len() + 4;
         let mut data = Vec::new();
-        let mut ifd = |entries: &[(u16, u16, u32, Vec<u8>)], next: u32, data: &mut Vec<u8>| {
+        let ifd = |entries: &[(u16, u16, u32, Vec<u8>)], next: u32, data: &mut Vec<u8>| {
             let mut b = (entries.len() as u16).to_be_bytes().to_vec();
             for (tag, typ, count, value) in entries {
                 b.extend(tag.to_be_bytes());

@@ -5,8 +5,9 @@
 //! the chunks' bytes, as OpenEXR's ZIP compressor defines them: per scan line of the tile, each
 //! channel's samples in alphabetical channel order as little-endian f32; then the even bytes
 //! followed by the odd ones, each byte replaced by its difference from the one before plus 128
-//! (mod 256); then one zlib stream. A tile that would not shrink is stored raw, as OpenEXR
-//! does (a reader tells the two apart by the chunk's size). The exr crate compresses with
+//! (mod 256); then one zlib stream. A tile that would not shrink, or whose first lines shrink
+//! by less than 20 % ([`STORE_RAW_ABOVE`]), is stored raw, as OpenEXR allows in a ZIP file (a
+//! reader tells the two apart by the chunk's size). The exr crate compresses with
 //! miniz_oxide at level 4, where 78 % of a 24-megapixel `swatch merge` went; libdeflate at
 //! [`DEFLATE_LEVEL`] compresses the same tiles about 5x faster.
 
@@ -80,7 +81,17 @@ pub(super) fn write_rgb_f32<W: Write + Seek>(out: W, width: usize, height: usize
     })
 }
 
-/// The chunk bytes of the tile at pixel `(x0, y0)` of size `(w, h)` (see the module docs).
+/// A tile whose first [`PROBE_LINES`] scan lines deflate to more than this fraction of their
+/// size is stored raw without deflating the rest: on a noisy merged photo most tiles shrink by
+/// only 5-15 % (the low mantissa bytes are noise), and deflate costs about 7 ns a byte.
+pub const STORE_RAW_ABOVE: f64 = 0.8;
+
+/// Scan lines of a tile deflated to decide whether the whole tile is worth deflating.
+const PROBE_LINES: usize = 8;
+
+/// The chunk bytes of the tile at pixel `origin` of `size` (see the module docs): deflated,
+/// or raw when deflate would not shrink it, or would shrink its first lines by less than
+/// `1 - STORE_RAW_ABOVE`.
 fn compress_tile(
     compressor: &mut libdeflater::Compressor,
     pixels: &[[f32; 3]],
@@ -88,6 +99,14 @@ fn compress_tile(
     origin: (usize, usize),
     size: (usize, usize),
 ) -> Vec<u8> {
+    if size.1 > 2 * PROBE_LINES {
+        let probe = predicted_tile_bytes(pixels, width, origin, (size.0, PROBE_LINES));
+        let mut out = vec![0u8; compressor.zlib_compress_bound(probe.len())];
+        match compressor.zlib_compress(&probe, &mut out) {
+            Ok(len) if (len as f64) <= STORE_RAW_ABOVE * probe.len() as f64 => {}
+            _ => return tile_bytes(pixels, width, origin, size),
+        }
+    }
     let predicted = predicted_tile_bytes(pixels, width, origin, size);
     let mut out = vec![0u8; compressor.zlib_compress_bound(predicted.len())];
     match compressor.zlib_compress(&predicted, &mut out) {
