@@ -363,6 +363,22 @@ fn lowest(fits: &[Option<search::AlbedoFit>]) -> usize {
     (0..fits.len()).min_by(|&a, &b| loss_of(a).total_cmp(&loss_of(b))).unwrap_or(0)
 }
 
+/// The albedo search of `params` starting with steps of `initial_step` (log units).
+fn pattern_search(params: &RobustParams, initial_step: f32) -> search::PatternSearch {
+    search::PatternSearch { initial_step, final_step: params.final_step, max_evaluations: params.max_evaluations }
+}
+
+/// The profile point of an albedo fit at roughness `m`.
+fn fit_sample(m: f32, f: &search::AlbedoFit) -> FitSample {
+    FitSample {
+        roughness: m,
+        diffuse_albedo: [f.theta.x, f.theta.y, f.theta.z],
+        specular_albedo: f.theta.w,
+        loss: f.loss,
+        iterations: f.evaluations,
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn robust_search(
     prepared: &PreparedPhoto,
@@ -374,17 +390,11 @@ fn robust_search(
     settings: &EstimatorSettings,
     timings: &mut BTreeMap<String, f64>,
 ) -> (Vec<FitSample>, bool, usize, ModelTerms) {
-    use search::{fit_albedos, AlbedoFit, PatternSearch};
+    use search::fit_albedos;
     let params = &settings.robust;
     let mut cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, params.max_photo_points);
-    let pattern = |initial_step: f32| PatternSearch { initial_step, final_step: params.final_step, max_evaluations: params.max_evaluations };
-    let sample = |m: f32, f: &AlbedoFit| FitSample {
-        roughness: m,
-        diffuse_albedo: [f.theta.x, f.theta.y, f.theta.z],
-        specular_albedo: f.theta.w,
-        loss: f.loss,
-        iterations: f.evaluations,
-    };
+    let pattern = |initial_step: f32| pattern_search(params, initial_step);
+    let sample = fit_sample;
 
     // Model only what the scene needs: a diffuse-only fit first; no specular search unless the
     // photo is brighter than that fit can explain.
@@ -459,14 +469,8 @@ fn profile_search(
     params: &RobustParams,
 ) -> (Vec<FitSample>, usize) {
     use search::{fit_albedos, parabola_vertex, scan_starts, AlbedoFit, PatternSearch};
-    let pattern = |initial_step: f32| PatternSearch { initial_step, final_step: params.final_step, max_evaluations: params.max_evaluations };
-    let sample = |m: f32, f: &AlbedoFit| FitSample {
-        roughness: m,
-        diffuse_albedo: [f.theta.x, f.theta.y, f.theta.z],
-        specular_albedo: f.theta.w,
-        loss: f.loss,
-        iterations: f.evaluations,
-    };
+    let pattern = |initial_step: f32| pattern_search(params, initial_step);
+    let sample = fit_sample;
     // Anchors: a coarse (diffuse scale, rho_s) scan, its best starts fitted in full.
     let mut anchors: Vec<usize> = ANCHOR_ROUGHNESS
         .iter()
