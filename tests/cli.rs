@@ -49,16 +49,15 @@ fn estimate_writes_a_whole_package_for_the_bundled_capture() {
     assert!(j["diagnostics"]["iterations"].as_u64().unwrap() > 0);
     assert!(j["timings_ms"]["total"].as_f64().unwrap() > 0.0);
     assert_eq!(j["estimator"]["method"], "robust");
-    // Each departure from the convex premise is recorded with its evidence, and used exactly
-    // when the evidence passes the threshold. (The sample, a convex ellipsoid, shows 1.2 %
-    // shadow evidence, cause not established, and gets the term; its estimate still meets
-    // the bounds above.)
+    // Each departure from the convex premise is recorded with its evidence and threshold; the
+    // default mode, never, uses neither (the sample, a convex ellipsoid, shows 1.2 % shadow
+    // evidence, cause not established, which `auto` would act on).
+    assert_eq!(j["model_terms"]["mode"], "never");
     for term in ["shadowing", "interreflection"] {
         let t = &j["model_terms"][term];
-        let evident = t["evidence"].as_f64().unwrap() > t["threshold"].as_f64().unwrap();
-        assert_eq!(t["used"].as_bool(), Some(evident), "{term}: {t}");
+        assert_eq!(t["used"], false, "{term}: {t}");
+        assert!(t["evidence"].as_f64().unwrap() >= 0.0 && t["threshold"].as_f64().unwrap() > 0.0, "{term}: {t}");
     }
-    assert_eq!(j["model_terms"]["mode"], "auto");
     assert_eq!(j["white_balance"]["source"], "none");
     let sphere = swatch::io::read_radiance(&out.join("sphere.exr")).expect("sphere.exr");
     assert!(sphere.pixels.iter().flatten().all(|v| v.is_finite() && *v >= 0.0));

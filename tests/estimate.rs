@@ -472,14 +472,18 @@ fn interreflection_term_forgives_colours_along_rho_d_squared_and_the_fit_returns
 }
 
 /// A convex render with a cast shadow painted in (a band over a third of the object darkened to
-/// 35 %, as if an occluder hid most of the probe there): the automatic choice sees the evidence,
-/// models shadowing and records why; on the same render without the shadow it models nothing.
+/// 35 %, as if an occluder hid most of the probe there): the automatic choice (`auto`; the
+/// default is `never`) sees the evidence, models shadowing and records why; on the same render
+/// without the shadow it models nothing.
 /// What the term does to the estimate is measured on the dev set (`cargo bench --bench devset`),
 /// not here (a uniform 35 % darkening is not what self-shadowing does to a real photo).
 #[test]
 fn painted_shadow_is_detected_and_recorded() {
     let (integ, photo, mask, _) = invariance_scene();
-    let clean = default_estimate(&photo, &mask, &integ);
+    let mut settings = EstimatorSettings::preset(Method::Robust, Speed::Default);
+    settings.robust.departures = swatch::estimate::robust::DepartureMode::Auto;
+    let auto = |p: &swatch::image::RgbImage| estimate(p, &mask, None, &integ, &settings, Path::new("painted")).expect("estimate");
+    let clean = auto(&photo);
     let terms = clean.model_terms.expect("robust estimates record their terms");
     assert!(!terms.shadowing.used && !terms.interreflection.used, "clean convex render: {terms:?}");
     let mut shadowed = photo.clone();
@@ -492,7 +496,7 @@ fn painted_shadow_is_detected_and_recorded() {
             }
         }
     }
-    let terms = default_estimate(&shadowed, &mask, &integ).model_terms.expect("terms");
+    let terms = auto(&shadowed).model_terms.expect("terms");
     assert!(terms.shadowing.used, "{terms:?}");
     assert!(terms.shadowing.evidence > 3.0 * terms.shadowing.threshold, "{terms:?}");
 }

@@ -66,7 +66,11 @@ impl Default for RobustParams {
             max_evaluations: 400,
             highlight_patch: 17,
             anchor_starts: 2,
-            departures: DepartureMode::Auto,
+            // Off by default: on a merged, white-balanced bracketed capture of a convex object
+            // (tests/process.rs, highlight clipped in every bracket) the evidence passed the
+            // threshold for both terms (2.6 % and 4.3 %) and the refit collapsed m to 0.005;
+            // `auto` is measured on the dev set in the README.
+            departures: DepartureMode::Never,
             evidence_fraction: 0.008,
         }
     }
@@ -90,7 +94,7 @@ pub struct Terms {
 pub enum DepartureMode {
     /// Each departure where the evidence of a fit without it passes `evidence_fraction`.
     Auto,
-    /// Never (the plain convex premise).
+    /// Never (the plain convex premise; the default, see `RobustParams::default`).
     Never,
     /// Both departures on every capture (for measuring what they cost where absent).
     Always,
