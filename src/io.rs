@@ -23,9 +23,18 @@ const RADIANCE_EXTENSIONS: &str = ".exr (OpenEXR) and .hdr (Radiance RGBE)";
 /// The four bytes every OpenEXR file starts with.
 const EXR_MAGIC: [u8; 4] = [0x76, 0x2f, 0x31, 0x01];
 
-/// Largest decoded `.hdr` image accepted, in bytes: a corrupt header claiming absurd dimensions
-/// becomes an error instead of an allocation failure (which would abort the process).
-const HDR_MAX_ALLOC: u64 = 8 << 30;
+/// Largest width or height of an image swatch reads (radiance, masks, brackets), pixels. Every
+/// reader takes the dimensions a file declares from its header and refuses more before it
+/// allocates anything for the pixels: an allocation failure aborts the process (no `Result`, no
+/// unwinding), so a few hundred bytes of hostile header would otherwise stop a whole station.
+/// 16384 holds a 150-megapixel medium-format photo (14204 x 10652) and a 16k x 8k panorama.
+pub const MAX_SIDE_PX: u32 = 16_384;
+
+/// Largest decoded size of one radiance image or mask, bytes (4 GiB): every channel of every
+/// layer at its stored sample type for OpenEXR (swatch reads them all before choosing R,G,B),
+/// 12 bytes a pixel for Radiance `.hdr`, the decoded samples for a PNG mask. A 16384 x 16384
+/// float RGB image is 3 GiB. Converting to swatch's own image takes 12 bytes a pixel more.
+pub const MAX_DECODED_BYTES: u64 = 4 << 30;
 
 /// Reads a linear RGB radiance image from an OpenEXR (`.exr`) or Radiance (`.hdr`) file,
 /// chosen by extension, returning the values unchanged (no clamping or scaling).
@@ -55,6 +64,98 @@ fn open_nonempty(path: &Path) -> Result<File> {
     Ok(file)
 }
 
+/// `bytes` in words: `512 B`, `3.0 GiB`.
+fn human_bytes(bytes: u64) -> String {
+    const UNITS: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
+    let mut value = bytes as f64;
+    let mut unit = 0;
+    while value >= 1024.0 && unit + 1 < UNITS.len() {
+        value /= 1024.0;
+        unit += 1;
+    }
+    if unit == 0 { format!("{bytes} B") } else { format!("{value:.1} {}", UNITS[unit]) }
+}
+
+/// Refuses an image whose header declares more than `max_side` pixels a side or `max_bytes`
+/// decoded, naming the file and the declared size (`what`: "image", "OpenEXR layer \"diffuse\"").
+pub(crate) fn check_declared_size(
+    path: &Path,
+    what: &str,
+    (width, height): (u64, u64),
+    decoded_bytes: u64,
+    (max_side, max_bytes): (u32, u64),
+) -> Result<()> {
+    if width > u64::from(max_side) || height > u64::from(max_side) || decoded_bytes > max_bytes {
+        return Err(Error::invalid(
+            path,
+            format!(
+                "the header declares a {width} x {height} {what} ({} decoded); swatch reads at most \
+                 {max_side} pixels a side and {} decoded (a corrupt or hostile header?)",
+                human_bytes(decoded_bytes),
+                human_bytes(max_bytes)
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Decodes the image `reader` (format set) holds, refusing it, from its header alone, when it
+/// declares more than `max_side` pixels a side or `max_bytes` decoded (see
+/// [`check_declared_size`]); decoder errors go through `decode_error`. The decoder is bounded by
+/// the same limits while it works.
+pub(crate) fn decode_within_limits<R: std::io::BufRead + Seek>(
+    path: &Path,
+    mut reader: image::ImageReader<R>,
+    (max_side, max_bytes): (u32, u64),
+    decode_error: impl Fn(image::ImageError) -> Error,
+) -> Result<image::DynamicImage> {
+    use image::ImageDecoder as _;
+    // The header alone: no dimension limit yet, so the declared size reaches the message below;
+    // the allocation limit already bounds what the PNG decoder buffers while reading it.
+    let mut limits = image::Limits::no_limits();
+    limits.max_alloc = Some(max_bytes);
+    reader.limits(limits.clone());
+    let mut decoder = reader.into_decoder().map_err(&decode_error)?;
+    let (width, height) = decoder.dimensions();
+    check_declared_size(path, "image", (width.into(), height.into()), decoder.total_bytes(), (max_side, max_bytes))?;
+    limits.max_image_width = Some(max_side);
+    limits.max_image_height = Some(max_side);
+    decoder.set_limits(limits).map_err(&decode_error)?;
+    image::DynamicImage::from_decoder(decoder).map_err(decode_error)
+}
+
+/// Reads the OpenEXR headers of `file` and refuses the file when its layers declare more than
+/// [`MAX_SIDE_PX`] a side or [`MAX_DECODED_BYTES`] in all, before anything is allocated for
+/// pixels (the exr crate allocates every sample buffer up front, from the header).
+fn check_exr_header(path: &Path, file: &File) -> Result<()> {
+    let meta = x::MetaData::read_from_buffered(BufReader::new(file), false)
+        .map_err(|e| exr_error(path, "reading", e))?;
+    let mut total: u64 = 0;
+    for header in meta.headers.iter() {
+        let (w, h) = (header.layer_size.width() as u64, header.layer_size.height() as u64);
+        let bytes = (w * h).saturating_mul(header.channels.bytes_per_pixel as u64);
+        let what = match &header.own_attributes.layer_name {
+            Some(name) => format!("OpenEXR layer \"{name}\""),
+            None => "OpenEXR image".to_string(),
+        };
+        check_declared_size(path, &what, (w, h), bytes, (MAX_SIDE_PX, MAX_DECODED_BYTES))?;
+        total = total.saturating_add(bytes);
+    }
+    if total > MAX_DECODED_BYTES {
+        return Err(Error::invalid(
+            path,
+            format!(
+                "the header declares {} layers holding {} decoded in all; swatch reads at most {} \
+                 (a corrupt or hostile header?)",
+                meta.headers.len(),
+                human_bytes(total),
+                human_bytes(MAX_DECODED_BYTES)
+            ),
+        ));
+    }
+    Ok(())
+}
+
 fn read_exr(path: &Path) -> Result<RgbImage> {
     let mut file = open_nonempty(path)?;
     let mut magic = [0u8; 4];
@@ -66,6 +167,8 @@ fn read_exr(path: &Path) -> Result<RgbImage> {
         }
         Err(e) => return Err(Error::io(path, "reading", e)),
     }
+    file.seek(SeekFrom::Start(0)).map_err(|e| Error::io(path, "reading", e))?;
+    check_exr_header(path, &file)?;
     file.seek(SeekFrom::Start(0)).map_err(|e| Error::io(path, "reading", e))?;
 
     // Relaxed (non-pedantic) decoding accepts files other writers leave slightly off-spec; a
@@ -157,19 +260,17 @@ fn rgb_from_layer(path: &Path, layer: &FlatLayer) -> Result<Option<RgbImage>> {
                 }
                 _ => continue,
             };
-        let mut planes: Vec<Vec<f32>> = Vec::with_capacity(3);
         for c in chosen {
-            let values: Vec<f32> = c.sample_data.values_as_f32().collect();
-            if c.sampling != x::Vec2(1, 1) || values.len() != width * height {
+            if c.sampling != x::Vec2(1, 1) || c.sample_data.len() != width * height {
                 return Err(Error::invalid(
                     path,
                     format!("channel {} is subsampled or has the wrong sample count", c.name),
                 ));
             }
-            planes.push(values);
         }
-        let pixels =
-            (0..width * height).map(|i| [planes[0][i], planes[1][i], planes[2][i]]).collect();
+        // Straight into RGB triples, without a float copy of each plane first.
+        let [r, g, b] = chosen.map(|c| c.sample_data.values_as_f32());
+        let pixels = r.zip(g).zip(b).map(|((r, g), b)| [r, g, b]).collect();
         return Ok(Some(RgbImage::from_pixels(width, height, pixels)));
     }
     Ok(None)
@@ -177,13 +278,10 @@ fn rgb_from_layer(path: &Path, layer: &FlatLayer) -> Result<Option<RgbImage>> {
 
 fn read_hdr(path: &Path) -> Result<RgbImage> {
     let file = open_nonempty(path)?;
-    let mut reader = image::ImageReader::with_format(BufReader::new(file), image::ImageFormat::Hdr);
-    let mut limits = image::Limits::default();
-    limits.max_alloc = Some(HDR_MAX_ALLOC);
-    reader.limits(limits);
-    let decoded = reader
-        .decode()
-        .map_err(|e| Error::invalid(path, format!("not a readable Radiance .hdr file: {e}")))?;
+    let reader = image::ImageReader::with_format(BufReader::new(file), image::ImageFormat::Hdr);
+    let decoded = decode_within_limits(path, reader, (MAX_SIDE_PX, MAX_DECODED_BYTES), |e| {
+        Error::invalid(path, format!("not a readable Radiance .hdr file: {e}"))
+    })?;
     let rgb = decoded.into_rgb32f();
     let (width, height) = (rgb.width() as usize, rgb.height() as usize);
     let pixels = rgb.pixels().map(|p| p.0).collect();
@@ -194,9 +292,10 @@ fn read_hdr(path: &Path) -> Result<RgbImage> {
 /// Rec.709 luma is at least half of full scale; alpha is ignored.
 pub fn read_mask(path: &Path) -> Result<Mask> {
     let file = open_nonempty(path)?;
-    let decoded = image::ImageReader::with_format(BufReader::new(file), image::ImageFormat::Png)
-        .decode()
-        .map_err(|e| Error::invalid(path, format!("not a readable PNG mask: {e}")))?;
+    let reader = image::ImageReader::with_format(BufReader::new(file), image::ImageFormat::Png);
+    let decoded = decode_within_limits(path, reader, (MAX_SIDE_PX, MAX_DECODED_BYTES), |e| {
+        Error::invalid(path, format!("not a readable PNG mask: {e}"))
+    })?;
     // 16-bit RGB holds every supported layout exactly (8-bit values scale by 257), alpha dropped.
     let rgb = decoded.into_rgb16();
     let (width, height) = (rgb.width() as usize, rgb.height() as usize);

@@ -329,3 +329,46 @@ fn makefile_honours_cargo_target_dir() {
         assert!(!stray.contains("target/"), "recipe line ignores CARGO_TARGET_DIR: {line}");
     }
 }
+
+#[test]
+fn poison_headers_give_a_clear_error_from_process_and_estimate_not_an_abort() {
+    use crate::util::{write_huge_exr, write_huge_jpeg, write_huge_png};
+    let dir = scratch("cli_poison");
+    let merged = |name: &str| {
+        let cap = dir.join(name);
+        std::fs::create_dir_all(&cap).unwrap();
+        for f in ["exemplar.exr", "mask.png", "probe.exr", "capture.toml"] {
+            std::fs::copy(sample().join(f), cap.join(f)).unwrap();
+        }
+        cap
+    };
+    let exr = merged("poison_exr");
+    write_huge_exr(&exr.join("exemplar.exr"), 100_000, 100_000);
+    let png = merged("poison_png");
+    write_huge_png(&png.join("mask.png"), 100_000, 100_000);
+    // A bracketed capture with one JPEG claiming 60000 x 60000.
+    let jpg = dir.join("poison_jpg");
+    let bracketed = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bracketed_capture");
+    assert!(Command::new("cp").arg("-r").arg(&bracketed).arg(&jpg).status().unwrap().success());
+    write_huge_jpeg(&bracketed.join("exemplar/IMG_0003.jpg"), &jpg.join("exemplar/IMG_0003.jpg"), 60_000, 60_000);
+
+    let out = dir.join("out");
+    // Brackets are read by the merge stage, merged files by the read stage.
+    let cases = [(&exr, "exemplar.exr", "100000 x 100000", "read"), (&png, "mask.png", "100000 x 100000", "read"), (&jpg, "IMG_0003.jpg", "60000 x 60000", "merge")];
+    for (cap, file, size, stage) in cases {
+        let o = swatch(&["process", cap.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(1), "{}: {}", cap.display(), stderr(&o));
+        assert!(!stderr(&o).contains("memory allocation"));
+        assert_fails(&o, &[file, size, "16384"]);
+        let name = cap.file_name().unwrap().to_str().unwrap();
+        let e: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join(name).join("error.json")).unwrap()).unwrap();
+        assert!(e["message"].as_str().unwrap().contains(size), "{e}");
+        assert_eq!(e["stage"], stage, "{e}");
+    }
+    for cap in [&exr, &png] {
+        let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+        assert_fails(&o, &["100000 x 100000"]);
+    }
+    assert!(!dir.join("pkg").exists());
+}

@@ -540,3 +540,40 @@ fn written_exr_reads_bit_exact_in_opencv() {
     let differing = got.iter().zip(&want).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
     assert_eq!(differing, 0, "{differing} samples differ from what was written");
 }
+
+#[test]
+fn headers_declaring_huge_images_are_refused_before_allocating() {
+    use crate::util::{write_huge_exr, write_huge_jpeg, write_huge_png};
+    let dir = scratch("io_poison");
+    // Each file is a few hundred bytes claiming tens of gigabytes: decoding would abort the
+    // process on the allocation, so the error must come from the header alone.
+    let exr = dir.join("huge.exr");
+    write_huge_exr(&exr, 100_000, 100_000);
+    assert!(std::fs::metadata(&exr).unwrap().len() < 4096);
+    let e = read_radiance(&exr).expect_err("huge EXR").to_string();
+    assert!(e.contains("huge.exr") && e.contains("100000 x 100000") && e.contains("16384"), "{e}");
+    // A small area on one side beyond the limit is refused too.
+    write_huge_exr(&exr, 20_000, 10);
+    let e = read_radiance(&exr).expect_err("too wide").to_string();
+    assert!(e.contains("20000 x 10"), "{e}");
+
+    let png = dir.join("huge.png");
+    write_huge_png(&png, 100_000, 100_000);
+    let e = read_mask(&png).expect_err("huge PNG mask").to_string();
+    assert!(e.contains("huge.png") && e.contains("100000 x 100000"), "{e}");
+
+    let hdr = dir.join("huge.hdr");
+    std::fs::write(&hdr, b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 100000 +X 100000\n\x02\x02\x00\x10").unwrap();
+    let e = read_radiance(&hdr).expect_err("huge .hdr").to_string();
+    assert!(e.contains("huge.hdr") && e.contains("100000 x 100000"), "{e}");
+
+    let jpg = dir.join("huge.jpg");
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bracketed_capture/exemplar/IMG_0003.jpg");
+    write_huge_jpeg(&src, &jpg, 60_000, 60_000);
+    let e = swatch::hdr::brackets::read_bracket(&jpg, None).expect_err("huge JPEG").to_string();
+    assert!(e.contains("huge.jpg") && e.contains("60000 x 60000"), "{e}");
+
+    // A small file read through the same checks still reads.
+    write_mask_png(&png, &Mask::filled(8, 8, true)).unwrap();
+    assert_eq!(read_mask(&png).unwrap().width, 8);
+}

@@ -97,3 +97,59 @@ pub fn assert_oiiotool_stats(text: &str, img: &RgbImage) {
         assert!(close(avg[c], mean), "channel {c} avg: oiiotool {} swatch {mean}", avg[c]);
     }
 }
+
+/// Where the 4-byte little-endian `box2i` of attribute `name` starts in the OpenEXR `bytes`.
+fn exr_box2i_at(bytes: &[u8], name: &str) -> usize {
+    let key = format!("{name}\0box2i\0");
+    let at = bytes.windows(key.len()).position(|w| w == key.as_bytes()).unwrap_or_else(|| panic!("no {name} in the EXR"));
+    at + key.len() + 4 // the attribute's size field
+}
+
+/// A poison OpenEXR file at `path`: a valid 4x4 image whose header is patched to declare
+/// `width` x `height` float pixels (a few hundred bytes claiming gigabytes).
+pub fn write_huge_exr(path: &Path, width: i32, height: i32) {
+    swatch::io::write_exr(path, &RgbImage::new(4, 4)).expect("write a small EXR");
+    let mut bytes = std::fs::read(path).unwrap();
+    for name in ["dataWindow", "displayWindow"] {
+        let at = exr_box2i_at(&bytes, name);
+        for (i, v) in [0, 0, width - 1, height - 1].into_iter().enumerate() {
+            bytes[at + 4 * i..at + 4 * i + 4].copy_from_slice(&v.to_le_bytes());
+        }
+    }
+    std::fs::write(path, bytes).unwrap();
+}
+
+/// A poison PNG at `path`: a valid 8x8 grey image whose IHDR (CRC fixed) declares `width` x
+/// `height` pixels.
+pub fn write_huge_png(path: &Path, width: u32, height: u32) {
+    image::GrayImage::from_pixel(8, 8, image::Luma([255])).save(path).expect("write a small PNG");
+    let mut bytes = std::fs::read(path).unwrap();
+    // signature (8), length (4), "IHDR" (4), then width and height, big-endian; the CRC covers
+    // the type and the 13 data bytes.
+    assert_eq!(&bytes[12..16], b"IHDR");
+    bytes[16..20].copy_from_slice(&width.to_be_bytes());
+    bytes[20..24].copy_from_slice(&height.to_be_bytes());
+    let crc = crc32fast::hash(&bytes[12..29]);
+    bytes[29..33].copy_from_slice(&crc.to_be_bytes());
+    std::fs::write(path, bytes).unwrap();
+}
+
+/// A poison JPEG at `dst`: the JPEG `src` with its frame header (SOF0/SOF1/SOF2) patched to
+/// declare `width` x `height` pixels; the rest (EXIF, scans, end marker) unchanged.
+pub fn write_huge_jpeg(src: &Path, dst: &Path, width: u16, height: u16) {
+    let mut bytes = std::fs::read(src).unwrap();
+    let mut i = 2;
+    loop {
+        assert!(i + 4 < bytes.len() && bytes[i] == 0xFF, "no frame header in {}", src.display());
+        let marker = bytes[i + 1];
+        let len = usize::from(u16::from_be_bytes([bytes[i + 2], bytes[i + 3]]));
+        if matches!(marker, 0xC0..=0xC2) {
+            // length (2), precision (1), then height and width, big-endian.
+            bytes[i + 5..i + 7].copy_from_slice(&height.to_be_bytes());
+            bytes[i + 7..i + 9].copy_from_slice(&width.to_be_bytes());
+            break;
+        }
+        i += 2 + len;
+    }
+    std::fs::write(dst, bytes).unwrap();
+}

@@ -420,3 +420,29 @@ fn sigterm_past_the_grace_period_exits_zero_without_staging_and_restart_redoes_t
     assert!(has_package(&st.outbox, "g1"));
     outbox_clean(&st.outbox);
 }
+
+#[test]
+fn a_poison_header_gets_error_json_and_the_capture_beside_it_is_processed() {
+    let st = station("poison", 1);
+    put_capture(&st.inbox.join("a_poison_exr"));
+    crate::util::write_huge_exr(&st.inbox.join("a_poison_exr/exemplar.exr"), 100_000, 100_000);
+    put_capture(&st.inbox.join("b_poison_png"));
+    crate::util::write_huge_png(&st.inbox.join("b_poison_png/mask.png"), 100_000, 100_000);
+    put_capture(&st.inbox.join("c_good"));
+    let o = st.once();
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "two failed captures, no abort\n{log}");
+    assert!(log.contains("2 of 3 captures failed"), "{log}");
+    for (n, file) in [("a_poison_exr", "exemplar.exr"), ("b_poison_png", "mask.png")] {
+        let e: Value = serde_json::from_str(&fs::read_to_string(st.outbox.join(n).join("error.json")).expect("error.json")).unwrap();
+        let m = e["message"].as_str().unwrap();
+        assert!(m.contains(file) && m.contains("100000 x 100000"), "{e}");
+        assert_eq!(st.count(n, "failed"), 1);
+    }
+    assert!(has_package(&st.outbox, "c_good"), "{log}");
+    assert_eq!(st.count("c_good", "done"), 1);
+    // Nothing to redo: a second run finds every version journalled.
+    let o = st.once();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    outbox_clean(&st.outbox);
+}

@@ -28,8 +28,9 @@ use crate::error::{Error, Result};
 /// File extensions read as brackets (compared case-insensitively).
 pub const BRACKET_EXTENSIONS: [&str; 5] = ["jpg", "jpeg", "png", "tif", "tiff"];
 
-/// Largest width or height accepted, pixels (a corrupt header cannot ask for more).
-pub const MAX_SIDE_PX: u32 = 16_384;
+/// Largest width or height accepted, pixels (a corrupt header cannot ask for more): the limit
+/// of every image swatch reads, [`crate::io::MAX_SIDE_PX`].
+pub const MAX_SIDE_PX: u32 = crate::io::MAX_SIDE_PX;
 
 /// Largest allocation the decoder may make for one file, bytes (1 GiB: a 100-megapixel 16-bit
 /// RGB image is 600 MB).
@@ -551,13 +552,9 @@ fn read_bracket_noting(path: &Path, override_seconds: Option<f64>, notes: &mut V
     if format == image::ImageFormat::Jpeg {
         check_jpeg_complete(path, &bytes)?;
     }
-    let mut reader = image::ImageReader::with_format(Cursor::new(&bytes), format);
-    let mut limits = image::Limits::default();
-    limits.max_image_width = Some(MAX_SIDE_PX);
-    limits.max_image_height = Some(MAX_SIDE_PX);
-    limits.max_alloc = Some(MAX_ALLOC_BYTES);
-    reader.limits(limits);
-    let decoded = reader.decode().map_err(|e| match e {
+    // The declared size is checked from the header, before the decoder allocates for pixels.
+    let reader = image::ImageReader::with_format(Cursor::new(&bytes), format);
+    let decoded = crate::io::decode_within_limits(path, reader, (MAX_SIDE_PX, MAX_ALLOC_BYTES), |e| match e {
         image::ImageError::Limits(l) => Error::invalid(
             path,
             format!("image exceeds swatch's limits ({MAX_SIDE_PX} px a side, {} MiB decoded): {l}", MAX_ALLOC_BYTES >> 20),

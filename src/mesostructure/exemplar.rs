@@ -213,11 +213,11 @@ pub fn read_manifest(calib_dir: &Path) -> Result<Manifest> {
 
 fn decode(path: &Path) -> Result<image::DynamicImage> {
     let bytes = read_bytes(path)?;
-    image::ImageReader::new(std::io::Cursor::new(bytes))
+    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
-        .map_err(|e| Error::io(path, "reading", e))?
-        .decode()
-        .map_err(|e| Error::invalid(path, format!("not a readable image: {e}")))
+        .map_err(|e| Error::io(path, "reading", e))?;
+    let limits = (crate::io::MAX_SIDE_PX, crate::io::MAX_DECODED_BYTES);
+    crate::io::decode_within_limits(path, reader, limits, |e| Error::invalid(path, format!("not a readable image: {e}")))
 }
 
 /// Decodes a tangent-space normal map (n = 2 rgb - 1, any bit depth, alpha ignored) into unit
