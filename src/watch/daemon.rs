@@ -38,7 +38,8 @@ use crate::error::{Error, Result};
 use crate::estimate::{self, EstimatorSettings};
 use crate::process::{self, ProcessFailure, ProcessSettings};
 
-/// Environment variable naming a capture whose job panics (fault injection for tests).
+/// Environment variable naming a capture whose job panics (fault injection for tests); read only
+/// in builds with the `fault-injection` feature, which only the tests enable.
 pub const FAULT_PANIC_ENV: &str = "SWATCH_FAULT_PANIC";
 
 /// Folder of claims inside the outbox.
@@ -306,6 +307,7 @@ fn work(job: &Ready, ctx: &Ctx) -> Outcome {
     let t = Instant::now();
     let result = catch_unwind(AssertUnwindSafe(|| {
         // Fault injection for the tests: a job that panics must not take the daemon down.
+        #[cfg(feature = "fault-injection")]
         if std::env::var_os(FAULT_PANIC_ENV).is_some_and(|v| v == job.name.as_str()) {
             panic!("fault injected by {FAULT_PANIC_ENV}");
         }
