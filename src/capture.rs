@@ -112,7 +112,7 @@ pub struct MesostructureSpec {
 impl CaptureSpec {
     /// Parses capture.toml text; `path` names the file in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Self> {
-        let spec: Self = toml::from_str(text).map_err(|e| Error::invalid(path, toml_message(text, &e)))?;
+        let spec: Self = parse_toml(text).map_err(|m| Error::invalid(path, m))?;
         spec.validate(path)?;
         Ok(spec)
     }
@@ -127,7 +127,14 @@ impl CaptureSpec {
         if self.probe.kind == ProbeKind::Mirrorball {
             match self.probe.circle {
                 None => return Err(Error::invalid(path, "[probe] kind = \"mirrorball\" needs circle = [cx, cy, r]")),
-                Some([_, _, r]) if r.is_nan() || r <= 0.0 => {
+                // TOML has nan and inf: a circle must be real pixel coordinates.
+                Some(c) if c.iter().any(|v| !v.is_finite()) => {
+                    return Err(Error::invalid(
+                        path,
+                        format!("[probe] circle = {c:?}: cx, cy and r must be finite numbers (probe pixels)"),
+                    ))
+                }
+                Some([_, _, r]) if r <= 0.0 => {
                     return Err(Error::invalid(path, format!("[probe] circle radius must be positive, got {r}")))
                 }
                 _ => {}
@@ -159,6 +166,32 @@ impl CaptureSpec {
         }
         Ok(())
     }
+}
+
+/// Deserialises TOML `text` strictly; the error is "line N: [table] key: message", naming the
+/// key a wrong type or value is about (toml's own message names only the line, for example
+/// `invalid type: string "zero", expected f32`), found by `serde_path_to_error`.
+pub(crate) fn parse_toml<T: serde::de::DeserializeOwned>(text: &str) -> std::result::Result<T, String> {
+    let de = toml::Deserializer::parse(text).map_err(|e| toml_message(text, &e))?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        use serde_path_to_error::Segment;
+        let inner = toml_message(text, e.inner());
+        // An unknown key is already named by toml ("unknown field `kidn`"), the path then
+        // ending at its table.
+        let segments: Vec<&Segment> = e.path().iter().collect();
+        let Some(last_key) = segments.iter().rposition(|s| !matches!(s, Segment::Seq { .. })) else { return inner };
+        if e.inner().message().starts_with("unknown field") {
+            return inner;
+        }
+        // `[probe] circle[2]`: the tables, then the key with any array indices after it.
+        let key: String = segments[last_key..].iter().map(|s| s.to_string()).collect();
+        let tables: Vec<String> = segments[..last_key].iter().map(|s| s.to_string()).collect();
+        let name = if tables.is_empty() { key } else { format!("[{}] {key}", tables.join(".")) };
+        match inner.split_once(": ") {
+            Some((line, msg)) if line.starts_with("line ") => format!("{line}: {name}: {msg}"),
+            _ => format!("{name}: {inner}"),
+        }
+    })
 }
 
 /// toml's message with the line number spelled out ("line N: message").
@@ -200,6 +233,13 @@ impl Roi {
         match self {
             Roi::Mask(path) => {
                 let mask = crate::io::read_mask(path)?;
+                if mask.count() == 0 {
+                    // The file's fault, not the photo's or capture.toml's.
+                    return Err(Error::invalid(
+                        path,
+                        "the mask selects no pixel: it is black everywhere (white, at least half of full scale, marks the exemplar)",
+                    ));
+                }
                 if (mask.width, mask.height) != (width, height) {
                     return Err(Error::invalid(
                         path,

@@ -171,7 +171,9 @@ pub fn probe_from_image(img: RgbImage, layout: ProbeLayout, path: &Path) -> Resu
         ProbeLayout::Equirect { yaw_deg } => (img, yaw_deg),
         ProbeLayout::MirrorBall { circle, reflectance } => {
             let [cx, cy, r] = circle;
-            if cx - r < -1.0 || cy - r < -1.0 || cx + r > img.width as f32 + 1.0 || cy + r > img.height as f32 + 1.0 {
+            let fits = cx - r >= -1.0 && cy - r >= -1.0 && cx + r <= img.width as f32 + 1.0 && cy + r <= img.height as f32 + 1.0;
+            // Written so that a NaN anywhere fails it too.
+            if !(fits && r > 0.0) {
                 return Err(Error::invalid(
                     path,
                     format!("the mirror-ball circle [{cx}, {cy}, {r}] does not fit in the {}x{} image", img.width, img.height),

@@ -184,8 +184,9 @@ fn bad_inputs_get_clear_errors_and_leave_the_old_package_alone() {
     let f = write_inputs(&dir, &grey(40, 40, 0.5), &disc_mask(30), &probe);
     assert_fails(&run_estimate(&f, &out), &["mask.png", "30x30", "40x40"]);
 
+    // An all-black mask is the mask file's fault.
     let f = write_inputs(&dir, &grey(40, 40, 0.5), &Mask::filled(40, 40, false), &probe);
-    assert_fails(&run_estimate(&f, &out), &["photo.exr", "empty"]);
+    assert_fails(&run_estimate(&f, &out), &["mask.png", "selects no pixel", "black everywhere"]);
 
     let mut nan = grey(40, 40, 0.5);
     nan.pixels[20 * 40 + 20] = [f32::NAN, 0.5, 0.5];
@@ -240,7 +241,28 @@ fn capture_toml_mistakes_name_the_key_and_line() {
     assert_fails(&o, &["capture.toml", "line 6", "yaw_degs"]);
     std::fs::write(cap.join("capture.toml"), "[probe]\nkind = \"equirect\"\nyaw_deg = \"ten\"\n").unwrap();
     let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
-    assert_fails(&o, &["capture.toml", "line 3"]);
+    assert_fails(&o, &["capture.toml", "line 3", "[probe] yaw_deg", "expected f32"]);
+    // The case: the key named on line 6, after other tables.
+    std::fs::write(cap.join("capture.toml"), "[exemplar]\nroi = \"mask.png\"\n\n[probe]\nkind = \"equirect\"\nyaw_deg = \"zero\"\n").unwrap();
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+    assert_fails(&o, &["capture.toml", "line 6: [probe] yaw_deg: invalid type: string \"zero\""]);
+    // An array element of the wrong type names the key and the index.
+    std::fs::write(cap.join("capture.toml"), "[probe]\nkind = \"mirrorball\"\ncircle = [10.0, \"x\", 5.0]\n").unwrap();
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+    assert_fails(&o, &["capture.toml", "line 3", "[probe] circle[1]"]);
+    // A NaN circle is a bad `circle` key, not a black probe.
+    std::fs::write(cap.join("capture.toml"), "[probe]\nkind = \"mirrorball\"\ncircle = [nan, 100.0, 50.0]\n").unwrap();
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+    assert_fails(&o, &["capture.toml", "[probe] circle", "finite"]);
+    assert!(!stderr(&o).contains("black"), "{}", stderr(&o));
+    // An all-black mask.png is blamed, not capture.toml.
+    std::fs::write(cap.join("capture.toml"), "[exemplar]\nroi = \"mask.png\"\n\n[probe]\nkind = \"equirect\"\n").unwrap();
+    let (w, h) = { let m = swatch::io::read_mask(&sample().join("mask.png")).unwrap(); (m.width, m.height) };
+    swatch::io::write_mask_png(&cap.join("mask.png"), &Mask::filled(w, h, false)).unwrap();
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+    assert_fails(&o, &["mask.png: the mask selects no pixel"]);
+    assert!(!stderr(&o).contains("capture.toml"), "{}", stderr(&o));
+    std::fs::copy(sample().join("mask.png"), cap.join("mask.png")).unwrap();
     std::fs::write(cap.join("capture.toml"), "[exemplar]\nroi = \"mask.png\"\n").unwrap();
     let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
     assert_fails(&o, &["capture.toml", "probe"]);

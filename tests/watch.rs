@@ -345,6 +345,14 @@ fn station_config_is_strict_and_names_the_key_and_line() {
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(!o.status.success() && err.contains("missing.toml"), "{err}");
 
+    // A wrong type names the key, not only the line.
+    let typed = st.root.join("typed.toml");
+    fs::write(&typed, "inbox = \"in\"\nworkers = \"two\"\n").unwrap();
+    let o = Command::new(bin()).args(["watch", "--once", "--config"]).arg(&typed).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success());
+    assert!(err.contains("typed.toml") && err.contains("line 2: workers: invalid type: string \"two\""), "{err}");
+
     let wrong = st.root.join("wrong.toml");
     fs::write(&wrong, "on_finished = \"delete\"\n").unwrap();
     let o = Command::new(bin()).args(["watch", "--once", "--config"]).arg(&wrong).output().unwrap();

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::capture::toml_message;
+use crate::capture::parse_toml;
 use crate::error::{Error, Result};
 use crate::estimate::Speed;
 
@@ -98,7 +98,7 @@ pub struct Overrides {
 impl StationConfig {
     /// Parses a configuration file's text (`path` for messages).
     pub fn parse(text: &str, path: &Path) -> Result<Self> {
-        let file: StationFile = toml::from_str(text).map_err(|e| Error::invalid(path, toml_message(text, &e)))?;
+        let file: StationFile = parse_toml(text).map_err(|m| Error::invalid(path, m))?;
         let d = Self::default();
         let c = Self {
             inbox: file.inbox.unwrap_or(d.inbox),
