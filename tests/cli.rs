@@ -183,8 +183,9 @@ fn bad_inputs_get_clear_errors_and_leave_the_old_package_alone() {
     let f = write_inputs(&dir, &grey(40, 40, 0.5), &disc_mask(30), &probe);
     assert_fails(&run_estimate(&f, &out), &["mask.png", "30x30", "40x40"]);
 
+    // An all-black mask is the mask file's fault.
     let f = write_inputs(&dir, &grey(40, 40, 0.5), &Mask::filled(40, 40, false), &probe);
-    assert_fails(&run_estimate(&f, &out), &["photo.exr", "empty"]);
+    assert_fails(&run_estimate(&f, &out), &["mask.png", "selects no pixel", "black everywhere"]);
 
     let mut nan = grey(40, 40, 0.5);
     nan.pixels[20 * 40 + 20] = [f32::NAN, 0.5, 0.5];
@@ -239,7 +240,28 @@ fn capture_toml_mistakes_name_the_key_and_line() {
     assert_fails(&o, &["capture.toml", "line 6", "yaw_degs"]);
     std::fs::write(cap.join("capture.toml"), "[probe]\nkind = \"equirect\"\nyaw_deg = \"ten\"\n").unwrap();
     let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
-    assert_fails(&o, &["capture.toml", "line 3"]);
+    assert_fails(&o, &["capture.toml", "line 3", "[probe] yaw_deg", "expected f32"]);
+    // The issue's case: the key named on line 6, after other tables.
+    std::fs::write(cap.join("capture.toml"), "[exemplar]\nroi = \"mask.png\"\n\n[probe]\nkind = \"equirect\"\nyaw_deg = \"zero\"\n").unwrap();
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+    assert_fails(&o, &["capture.toml", "line 6: [probe] yaw_deg: invalid type: string \"zero\""]);
+    // An array element of the wrong type names the key and the index.
+    std::fs::write(cap.join("capture.toml"), "[probe]\nkind = \"mirrorball\"\ncircle = [10.0, \"x\", 5.0]\n").unwrap();
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+    assert_fails(&o, &["capture.toml", "line 3", "[probe] circle[1]"]);
+    // A NaN circle is a bad `circle` key, not a black probe.
+    std::fs::write(cap.join("capture.toml"), "[probe]\nkind = \"mirrorball\"\ncircle = [nan, 100.0, 50.0]\n").unwrap();
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+    assert_fails(&o, &["capture.toml", "[probe] circle", "finite"]);
+    assert!(!stderr(&o).contains("black"), "{}", stderr(&o));
+    // An all-black mask.png is blamed, not capture.toml.
+    std::fs::write(cap.join("capture.toml"), "[exemplar]\nroi = \"mask.png\"\n\n[probe]\nkind = \"equirect\"\n").unwrap();
+    let (w, h) = { let m = swatch::io::read_mask(&sample().join("mask.png")).unwrap(); (m.width, m.height) };
+    swatch::io::write_mask_png(&cap.join("mask.png"), &Mask::filled(w, h, false)).unwrap();
+    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+    assert_fails(&o, &["mask.png: the mask selects no pixel"]);
+    assert!(!stderr(&o).contains("capture.toml"), "{}", stderr(&o));
+    std::fs::copy(sample().join("mask.png"), cap.join("mask.png")).unwrap();
     std::fs::write(cap.join("capture.toml"), "[exemplar]\nroi = \"mask.png\"\n").unwrap();
     let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
     assert_fails(&o, &["capture.toml", "probe"]);
@@ -327,4 +349,47 @@ fn makefile_honours_cargo_target_dir() {
         let stray = line.replace("/tmp/elsewhere-target/", "");
         assert!(!stray.contains("target/"), "recipe line ignores CARGO_TARGET_DIR: {line}");
     }
+}
+
+#[test]
+fn poison_headers_give_a_clear_error_from_process_and_estimate_not_an_abort() {
+    use crate::util::{write_huge_exr, write_huge_jpeg, write_huge_png};
+    let dir = scratch("cli_poison");
+    let merged = |name: &str| {
+        let cap = dir.join(name);
+        std::fs::create_dir_all(&cap).unwrap();
+        for f in ["exemplar.exr", "mask.png", "probe.exr", "capture.toml"] {
+            std::fs::copy(sample().join(f), cap.join(f)).unwrap();
+        }
+        cap
+    };
+    let exr = merged("poison_exr");
+    write_huge_exr(&exr.join("exemplar.exr"), 100_000, 100_000);
+    let png = merged("poison_png");
+    write_huge_png(&png.join("mask.png"), 100_000, 100_000);
+    // A bracketed capture with one JPEG claiming 60000 x 60000.
+    let jpg = dir.join("poison_jpg");
+    let bracketed = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bracketed_capture");
+    assert!(Command::new("cp").arg("-r").arg(&bracketed).arg(&jpg).status().unwrap().success());
+    write_huge_jpeg(&bracketed.join("exemplar/IMG_0003.jpg"), &jpg.join("exemplar/IMG_0003.jpg"), 60_000, 60_000);
+
+    let out = dir.join("out");
+    // Brackets are read by the merge stage, merged files by the read stage.
+    let cases = [(&exr, "exemplar.exr", "100000 x 100000", "read"), (&png, "mask.png", "100000 x 100000", "read"), (&jpg, "IMG_0003.jpg", "60000 x 60000", "merge")];
+    for (cap, file, size, stage) in cases {
+        let o = swatch(&["process", cap.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(1), "{}: {}", cap.display(), stderr(&o));
+        assert!(!stderr(&o).contains("memory allocation"));
+        assert_fails(&o, &[file, size, "16384"]);
+        let name = cap.file_name().unwrap().to_str().unwrap();
+        let e: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join(name).join("error.json")).unwrap()).unwrap();
+        assert!(e["message"].as_str().unwrap().contains(size), "{e}");
+        assert_eq!(e["stage"], stage, "{e}");
+    }
+    for cap in [&exr, &png] {
+        let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+        assert_fails(&o, &["100000 x 100000"]);
+    }
+    assert!(!dir.join("pkg").exists());
 }
