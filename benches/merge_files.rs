@@ -9,6 +9,8 @@
 //! swatch), each child's peak resident memory (`VmHWM` polled every 5 ms) and output size.
 //! Needs /usr/bin/python3 with cv2 (python3-opencv); without it only swatch is timed.
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -26,26 +28,12 @@ response = cv2.createCalibrateDebevec().process(imgs, times)\n\
 hdr = cv2.createMergeDebevec().process(imgs, times, response)\n\
 assert cv2.imwrite(sys.argv[2], hdr)\n";
 
-fn vm_hwm_kib(pid: u32) -> Option<u64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    s.lines().find_map(|l| l.strip_prefix("VmHWM:")).and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-}
 
 /// Runs `cmd`, returning wall seconds and peak RSS in MiB; panics with its stderr on failure.
 fn run(cmd: &mut Command) -> (f64, f64) {
     let t = Instant::now();
     let mut child = cmd.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()).spawn().expect("spawn");
-    let pid = child.id();
-    let mut peak = 0u64;
-    let status = loop {
-        if let Some(k) = vm_hwm_kib(pid) {
-            peak = peak.max(k);
-        }
-        if let Some(s) = child.try_wait().expect("wait") {
-            break s;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    };
+    let (status, peak) = common::wait_with_peak(&mut child, Duration::from_millis(5));
     let wall = t.elapsed().as_secs_f64();
     if !status.success() {
         let mut err = String::new();

@@ -8,6 +8,8 @@
 //! `cargo bench --bench process [-- WIDTHxHEIGHT]`. Target on the 2-core reference machine:
 //! under 6 s and under 2 GB.
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -15,10 +17,6 @@ use std::time::{Duration, Instant};
 use swatch::brdf::Brdf;
 use swatch::synth::capture::{write_capture, SyntheticCapture};
 
-fn vm_hwm_kib(pid: u32) -> Option<u64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    s.lines().find_map(|l| l.strip_prefix("VmHWM:")).and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-}
 
 fn main() {
     let (w, h) = std::env::args()
@@ -54,17 +52,7 @@ fn main() {
             .args(["process", cap_dir.to_str().expect("utf-8"), "--out", outbox.to_str().expect("utf-8")])
             .spawn()
             .expect("run swatch");
-        let pid = child.id();
-        let mut peak = 0u64;
-        let status = loop {
-            if let Some(k) = vm_hwm_kib(pid) {
-                peak = peak.max(k);
-            }
-            if let Some(s) = child.try_wait().expect("wait") {
-                break s;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        };
+        let (status, peak) = common::wait_with_peak(&mut child, Duration::from_millis(10));
         let wall = t.elapsed().as_secs_f64();
         assert!(status.success(), "swatch process failed");
         let m: serde_json::Value =

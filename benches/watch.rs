@@ -6,14 +6,12 @@
 //! The captures are copies of tests/data/sample_capture (merged HDR, 320-ish pixels of
 //! region of interest), processed with speed = "fast" by the number of cores in workers.
 
+mod common;
+
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn vm_hwm_kib(pid: u32) -> Option<u64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    s.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()
-}
 
 fn main() {
     let n: usize = std::env::var("SWATCH_BENCH_CAPTURES").ok().and_then(|v| v.parse().ok()).unwrap_or(50);
@@ -43,16 +41,7 @@ fn main() {
         .stderr(Stdio::null())
         .spawn()
         .expect("start swatch watch");
-    let mut peak = 0;
-    let status = loop {
-        if let Some(v) = vm_hwm_kib(child.id()) {
-            peak = peak.max(v);
-        }
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let (status, peak) = common::wait_with_peak(&mut child, Duration::from_millis(20));
     let wall = t.elapsed().as_secs_f64();
     let packages = (0..n).filter(|i| root.join(format!("outbox/c{i:03}/material.json")).is_file()).count();
     let workers = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);

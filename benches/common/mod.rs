@@ -1,0 +1,25 @@
+//! What the process benchmarks share: a child's peak resident memory, polled from /proc.
+
+use std::process::{Child, ExitStatus};
+use std::time::Duration;
+
+/// Peak resident set size (VmHWM) of process `pid`, KiB; None once it is gone or off Linux.
+pub fn vm_hwm_kib(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines().find_map(|l| l.strip_prefix("VmHWM:")).and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+/// Waits for `child`, polling its peak RSS every `poll`; returns its status and the peak, KiB.
+pub fn wait_with_peak(child: &mut Child, poll: Duration) -> (ExitStatus, u64) {
+    let pid = child.id();
+    let mut peak = 0u64;
+    loop {
+        if let Some(k) = vm_hwm_kib(pid) {
+            peak = peak.max(k);
+        }
+        if let Some(s) = child.try_wait().expect("wait for the child") {
+            return (s, peak);
+        }
+        std::thread::sleep(poll);
+    }
+}
