@@ -365,13 +365,18 @@ fn huber(r: f32, delta: f32) -> f32 {
     }
 }
 
+/// The sphere's colours at `theta = (rho_d, rho_s)` in the cloud's sqrt space, and a k-d tree
+/// over them.
+fn colour_surface(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4) -> (Vec<[f32; 3]>, KdTree3) {
+    let t: Vec<[f32; 3]> = s.radiance([theta.x, theta.y, theta.z], theta.w).iter().map(|&c| t_of(c, cloud.eps)).collect();
+    let tree = ImmutableKdTree::new_from_slice(&t);
+    (t, tree)
+}
+
 /// The loss at `theta = (rho_d, rho_s)`, split into (total, forward term).
 fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustParams) -> (f32, f32) {
     let rho_d = [theta.x, theta.y, theta.z];
-    let rho_s = theta.w;
-    let colours = s.radiance(rho_d, rho_s);
-    let t: Vec<[f32; 3]> = colours.iter().map(|&c| t_of(c, cloud.eps)).collect();
-    let tree: KdTree3 = ImmutableKdTree::new_from_slice(&t);
+    let (t, tree) = colour_surface(cloud, s, theta);
     let inv_sigma = 1.0 / cloud.sigma;
     let mu = params.point_to_point;
     let departures = Departures::new(cloud, s, rho_d);
@@ -529,9 +534,7 @@ impl Departures {
 /// (its remainder smaller than that part). Returns (shadowing, interreflection).
 pub fn departure_evidence(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, k: f32) -> (f32, f32) {
     let rho_d = [theta.x, theta.y, theta.z];
-    let colours = samples.radiance(rho_d, theta.w);
-    let t: Vec<[f32; 3]> = colours.iter().map(|&c| t_of(c, cloud.eps)).collect();
-    let tree: KdTree3 = ImmutableKdTree::new_from_slice(&t);
+    let (t, tree) = colour_surface(cloud, samples, theta);
     let all = Departures { terms: Terms { shadowing: true, interreflection: true }, ..Departures::new(cloud, samples, rho_d) };
     let (mut shadow, mut inter, mut total) = (0.0f64, 0.0f64, 0.0f64);
     for (p, &w) in cloud.points.iter().zip(&cloud.weights) {
@@ -561,9 +564,7 @@ pub fn departure_evidence(cloud: &PhotoCloud, samples: &SphereSamples, theta: Ve
 /// sum) than the nearest colour of `samples` at `theta`: the evidence for a highlight the
 /// model at `theta` does not explain.
 pub fn bright_excess(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, k: f32) -> f32 {
-    let colours = samples.radiance([theta.x, theta.y, theta.z], theta.w);
-    let t: Vec<[f32; 3]> = colours.iter().map(|&c| t_of(c, cloud.eps)).collect();
-    let tree: KdTree3 = ImmutableKdTree::new_from_slice(&t);
+    let (t, tree) = colour_surface(cloud, samples, theta);
     let (mut above, mut total) = (0.0f64, 0.0f64);
     for (p, &w) in cloud.points.iter().zip(&cloud.weights) {
         let j = tree.nearest_one::<SquaredEuclidean>(p).item as usize;
