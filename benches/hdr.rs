@@ -9,6 +9,8 @@
 //! swatch's debevec mode with OpenCV, and the error of each against the known radiance on a
 //! sample of pixels.
 
+mod common;
+
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -144,13 +146,7 @@ fn error_vs_truth(img: &RgbImage) -> f64 {
 }
 
 fn main() {
-    let (w, h) = std::env::args()
-        .skip(1)
-        .find_map(|a| {
-            let (a, b) = a.split_once('x')?;
-            Some((a.parse().ok()?, b.parse().ok()?))
-        })
-        .unwrap_or((6000usize, 4000usize));
+    let (w, h) = common::size_arg((6000, 4000));
     println!("HDR merge benchmark: 3 brackets {w}x{h} ({:.1} MP), {} rayon threads", (w * h) as f64 / 1e6, rayon::current_num_threads());
     let t = Instant::now();
     let codes = brackets(w, h);

@@ -65,10 +65,7 @@ fn stats(v: &mut [f64]) -> (f64, f64) {
 }
 
 fn main() {
-    let (w, h) = std::env::args()
-        .skip(1)
-        .find_map(|a| a.split_once('x').and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?))))
-        .unwrap_or((6000usize, 4000usize));
+    let (w, h) = common::size_arg((6000, 4000));
     let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("bench-merge-files");
     let brackets = root.join(format!("brackets-{w}x{h}"));
     let camera = Camera::default();

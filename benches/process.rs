@@ -19,10 +19,7 @@ use swatch::synth::capture::{write_capture, SyntheticCapture};
 
 
 fn main() {
-    let (w, h) = std::env::args()
-        .skip(1)
-        .find_map(|a| a.split_once('x').and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?))))
-        .unwrap_or((6000usize, 4000usize));
+    let (w, h) = common::size_arg((6000, 4000));
     let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("bench-process");
     let cap_dir = root.join("inbox/bench_capture");
     let outbox = root.join("outbox");

@@ -1,4 +1,6 @@
-//! What the process benchmarks share: a child's peak resident memory, polled from /proc.
+//! What the benchmarks share: a child's peak resident memory, polled from /proc, and the
+//! `WxH` size argument. Each bench includes this module and uses a part of it.
+#![allow(dead_code)]
 
 use std::process::{Child, ExitStatus};
 use std::time::Duration;
@@ -22,4 +24,12 @@ pub fn wait_with_peak(child: &mut Child, poll: Duration) -> (ExitStatus, u64) {
         }
         std::thread::sleep(poll);
     }
+}
+
+/// The image size given as a `WxH` argument (`6000x4000`), or `default` when none is.
+pub fn size_arg(default: (usize, usize)) -> (usize, usize) {
+    std::env::args()
+        .skip(1)
+        .find_map(|a| a.split_once('x').and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?))))
+        .unwrap_or(default)
 }
