@@ -1,7 +1,8 @@
 //! The one place swatch calls OpenCV: conversion between [`RgbImage`] and `Mat`, the image
 //! filters built on it (edge-preserving bilateral filter, 2x area downsampling), and the HDR
 //! photo-module calls the merge stage builds on (`CalibrateDebevec`, `MergeDebevec` as the
-//! reference merge, `AlignMTB`), resizing, and the chart stage's ColorChecker detector (`mcc`)
+//! reference merge, `AlignMTB`), resizing, connected regions (the estimator's departure
+//! evidence), and the chart stage's ColorChecker detector (`mcc`)
 //! and perspective transform.
 //!
 //! Images cross into OpenCV as continuous `CV_32FC3` mats with the channels kept in swatch's
@@ -299,6 +300,31 @@ pub fn resize_area(img: &RgbImage, width: usize, height: usize) -> Result<RgbIma
     let mut dst = Mat::default();
     imgproc::resize(&src, &mut dst, Size::new(cols, rows), 0.0, 0.0, imgproc::INTER_AREA).map_err(Error::cv("resize"))?;
     from_mat(&dst)
+}
+
+/// Pixel counts of the 8-connected regions of `binary` (row-major, `width * height`, `true` =
+/// foreground), largest first: OpenCV `connectedComponentsWithStats` (`CC_STAT_AREA`).
+pub fn region_sizes(binary: &[bool], width: usize, height: usize) -> Result<Vec<usize>> {
+    let (rows, cols) = dims(width, height)?;
+    if binary.len() != width * height {
+        return Err(Error::Usage(format!("binary image claims {width}x{height} but holds {} pixels", binary.len())));
+    }
+    let mut src = Mat::new_rows_cols_with_default(rows, cols, core::CV_8UC1, Scalar::all(0.0)).map_err(Error::cv("Mat::new"))?;
+    let data = src.data_typed_mut::<u8>().map_err(Error::cv("Mat::data_typed_mut"))?;
+    for (dst, &b) in data.iter_mut().zip(binary) {
+        *dst = u8::from(b);
+    }
+    let (mut labels, mut stats, mut centroids) = (Mat::default(), Mat::default(), Mat::default());
+    let n = imgproc::connected_components_with_stats(&src, &mut labels, &mut stats, &mut centroids, 8, core::CV_32S)
+        .map_err(Error::cv("connectedComponentsWithStats"))?;
+    let mut sizes = Vec::with_capacity(usize::try_from(n).unwrap_or(0));
+    // Label 0 is the background.
+    for label in 1..n {
+        let area = *stats.at_2d::<i32>(label, imgproc::CC_STAT_AREA).map_err(Error::cv("Mat::at_2d"))?;
+        sizes.push(usize::try_from(area).unwrap_or(0));
+    }
+    sizes.sort_unstable_by(|a, b| b.cmp(a));
+    Ok(sizes)
 }
 
 /// A ColorChecker Classic found by OpenCV's `mcc` detector.

@@ -50,9 +50,9 @@ fn estimate_writes_a_whole_package_for_the_bundled_capture() {
     assert!(j["timings_ms"]["total"].as_f64().unwrap() > 0.0);
     assert_eq!(j["estimator"]["method"], "robust");
     // Each departure from the convex premise is recorded with its evidence and threshold; the
-    // default mode, never, uses neither (the sample, a convex ellipsoid, shows 1.2 % shadow
-    // evidence, cause not established, which `auto` would act on).
-    assert_eq!(j["model_terms"]["mode"], "never");
+    // default mode, auto, uses neither on the sample, a convex ellipsoid (it showed 1.2 % shadow
+    // evidence when scattered pixels counted; none in connected regions).
+    assert_eq!(j["model_terms"]["mode"], "auto");
     for term in ["shadowing", "interreflection"] {
         let t = &j["model_terms"][term];
         assert_eq!(t["used"], false, "{term}: {t}");

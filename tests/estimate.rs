@@ -405,11 +405,33 @@ fn uniform_grey_surroundings_leave_roughness_undetermined_and_say_so() {
     assert!(u.roughness.high / u.roughness.low > 2.0, "{:?}", u.roughness);
 }
 
-/// Noise-free colours of the analysis sphere at known albedos, a fifth of them moved along one
-/// departure from the convex premise (`shadowed`: x 0.4 towards black; otherwise + 0.6 rho_d^2 E,
-/// light interreflected by the object's own diffuse surface), and the loss and fit with and
-/// without that departure forgiven.
-fn departure_case(shadowed: bool) -> (f32, f32, f32, f32, [f32; 2]) {
+/// Where [`departure_case`] moves colours along a departure.
+#[derive(Clone, Copy, Debug)]
+enum Moved {
+    /// One region: the pixels left of x (pixels) of the disc image.
+    LeftOf(usize),
+    /// One region: the pixels above y.
+    Above(usize),
+    /// Isolated single pixels: every third pixel along both axes.
+    Scattered,
+}
+
+impl Moved {
+    fn contains(self, x: usize, y: usize) -> bool {
+        match self {
+            Moved::LeftOf(v) => x < v,
+            Moved::Above(v) => y < v,
+            Moved::Scattered => x % 3 == 0 && y % 3 == 0,
+        }
+    }
+}
+
+/// Noise-free colours of the analysis sphere at known albedos, as a disc image, the pixels of
+/// `moved` changed along one departure from the convex premise (`shadowed`: x 0.4 towards
+/// black; otherwise + 0.6 rho_d^2 E, light interreflected by the object's own diffuse surface);
+/// and the evidence, loss and fit with and without that departure forgiven.
+fn departure_case(shadowed: bool, moved: Moved) -> (f32, f32, f32, f32, [f32; 2]) {
+    use swatch::estimate::prepare::PreparedPhoto;
     use swatch::estimate::robust::{departure_evidence, loss_at, PhotoCloud, RobustParams, SphereSamples, Terms, EVIDENCE_SIGMAS};
     use swatch::estimate::search::{fit_albedos, PatternSearch};
     use swatch::render::{diffuse_basis, AnalysisSphere};
@@ -425,15 +447,23 @@ fn departure_case(shadowed: bool) -> (f32, f32, f32, f32, [f32; 2]) {
     let colours: Vec<[f32; 3]> = samples
         .radiance(rd, rs)
         .into_iter()
-        .enumerate()
-        .map(|(i, c)| match (i % 5 == 0, shadowed) {
+        .zip(&sphere.pixels)
+        .map(|(c, &(x, y))| match (moved.contains(x, y), shadowed) {
             (false, _) => c,
             (true, true) => c.map(|x| 0.4 * x),
             (true, false) => std::array::from_fn(|k| c[k] + 0.6 * rd[k] * rd[k] * e[k]),
         })
         .collect();
+    let d = sphere.diameter;
+    let mut image = swatch::image::RgbImage::new(d, d);
+    let mut mask = swatch::image::Mask::filled(d, d, false);
+    for (c, &(x, y)) in colours.iter().zip(&sphere.pixels) {
+        *image.get_mut(x, y) = *c;
+        mask.inside[y * d + x] = true;
+    }
+    let photo = PreparedPhoto { image, mask, pixels: colours.clone(), noise_sqrt: 0.0, raw_noise_sqrt: 0.0, clipped_fraction: 0.0, scale: 1 };
     let mut cloud = PhotoCloud::new(&colours, 0.0, 100_000);
-    let evidence = departure_evidence(&cloud, &samples, truth, EVIDENCE_SIGMAS);
+    let evidence = departure_evidence(&cloud, &samples, truth, EVIDENCE_SIGMAS, &photo).expect("evidence");
     let plain = loss_at(&cloud, &samples, truth, &params).0;
     let search = PatternSearch { initial_step: 0.15, final_step: params.final_step, max_evaluations: params.max_evaluations };
     let start = glam::Vec4::new(0.5, 0.22, 0.15, 0.03);
@@ -442,38 +472,51 @@ fn departure_case(shadowed: bool) -> (f32, f32, f32, f32, [f32; 2]) {
     cloud.set_terms(if shadowed { Terms { shadowing: true, interreflection: false } } else { Terms { shadowing: false, interreflection: true } });
     let forgiven = loss_at(&cloud, &samples, truth, &params).0;
     let forgiven_fit = worst(fit_albedos(&cloud, &samples, start, 1.0, &search, &params).theta);
-    eprintln!("shadowed {shadowed}: evidence {evidence:?}, loss at truth {plain} -> {forgiven}, worst albedo error {plain_fit} -> {forgiven_fit}");
+    eprintln!("shadowed {shadowed} {moved:?}: evidence {evidence:?}, loss at truth {plain} -> {forgiven}, worst albedo error {plain_fit} -> {forgiven_fit}");
     (plain, forgiven, plain_fit, forgiven_fit, [evidence.0, evidence.1])
 }
 
-/// Shadowed colours (towards black) are evidence of shadowing, not of interreflection; forgiven,
-/// they cost nothing: the loss at the true albedos drops (measured 1.66 -> 0.36, evidence 0.046
-/// against 0.0066) and the fit still returns to them (the one-sided allowance adds no bias).
+/// Shadowed colours (towards black) in one region (the disc's left quarter) are evidence of
+/// shadowing, not of interreflection; forgiven, they cost nothing: the loss at the true albedos
+/// drops and the fit still returns to them (the one-sided allowance adds no bias). Measured:
+/// evidence 0.105, loss 4.81 -> 2.68, worst albedo error 0.0061 -> 0.0028. Whether a moved
+/// region is evident depends on the probe: darkened or brightened, it can match other normals'
+/// colours (under the sample probe the top band darkened shows no evidence).
 #[test]
 fn shadowing_term_forgives_colours_towards_black_and_the_fit_returns_to_the_albedos() {
-    let (plain, forgiven, plain_fit, forgiven_fit, evidence) = departure_case(true);
+    let (plain, forgiven, plain_fit, forgiven_fit, evidence) = departure_case(true, Moved::LeftOf(12));
     assert!(evidence[0] > swatch::estimate::robust::RobustParams::default().evidence_fraction, "shadow evidence {evidence:?}");
     assert!(evidence[1] < evidence[0] / 4.0, "interreflection evidence {evidence:?}");
-    assert!(forgiven < 0.5 * plain, "loss at the truth {plain} -> {forgiven}");
+    // Not lower: the reverse term still pays for the sphere colours the shadowed quarter hides.
+    assert!(forgiven < 0.6 * plain, "loss at the truth {plain} -> {forgiven}");
     assert!(forgiven_fit < 0.005, "albedo error {plain_fit} -> {forgiven_fit}");
 }
 
-/// The same for interreflected light (brighter along rho_d^2 E). Measured: evidence 0.019
-/// (against 0.0099 towards black), loss at the truth 1.12 -> 0.33.
+/// The same for interreflected light (brighter along rho_d^2 E) on the disc's top band.
+/// Measured: evidence 0.013, loss 2.09 -> 0.68, worst albedo error 0.0017 -> 0.0007.
 #[test]
 fn interreflection_term_forgives_colours_along_rho_d_squared_and_the_fit_returns_to_the_albedos() {
-    let (plain, forgiven, plain_fit, forgiven_fit, evidence) = departure_case(false);
+    let (plain, forgiven, plain_fit, forgiven_fit, evidence) = departure_case(false, Moved::Above(12));
     assert!(evidence[1] > swatch::estimate::robust::RobustParams::default().evidence_fraction, "interreflection evidence {evidence:?}");
-    // Measured 0.0099 against 0.019: brighter colours whose nearest sphere colour is a brighter
-    // normal leave residuals towards black too; interreflection still has the larger share.
     assert!(evidence[0] < evidence[1], "shadow evidence {evidence:?}");
     assert!(forgiven < 0.5 * plain, "loss at the truth {plain} -> {forgiven}");
     assert!(forgiven_fit < 0.005, "albedo error {plain_fit} -> {forgiven_fit}");
 }
 
+/// The same departures scattered over single pixels (as a merge's colour noise is) are not
+/// evidence: only connected regions count (`EVIDENCE_MIN_REGION`).
+#[test]
+fn scattered_departures_are_not_evidence() {
+    let threshold = swatch::estimate::robust::RobustParams::default().evidence_fraction;
+    for shadowed in [true, false] {
+        let evidence = departure_case(shadowed, Moved::Scattered).4;
+        assert!(evidence[0] < threshold && evidence[1] < threshold, "shadowed {shadowed}: {evidence:?}");
+    }
+}
+
 /// A convex render with a cast shadow painted in (a band over a third of the object darkened to
-/// 35 %, as if an occluder hid most of the probe there): the automatic choice (`auto`; the
-/// default is `never`) sees the evidence, models shadowing and records why; on the same render
+/// 35 %, as if an occluder hid most of the probe there): the automatic choice (`auto`, the
+/// default) sees the evidence, models shadowing and records why; on the same render
 /// without the shadow it models nothing.
 /// What the term does to the estimate is measured on the dev set (`cargo bench --bench devset`),
 /// not here (a uniform 35 % darkening is not what self-shadowing does to a real photo).

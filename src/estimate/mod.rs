@@ -236,7 +236,7 @@ pub fn estimate_prepared(
     let (fits, highlight, chosen, model_terms) = match settings.method {
         Method::Robust => {
             let (fits, highlight, chosen, terms) =
-                robust_search(prepared, integrator, &sphere, &base_cd, &grid, diffuse_init, settings, &mut timings);
+                robust_search(prepared, integrator, &sphere, &base_cd, &grid, diffuse_init, settings, &mut timings)?;
             (fits, highlight, chosen, Some(terms))
         }
         Method::Paper => {
@@ -389,7 +389,7 @@ fn robust_search(
     diffuse_init: [f32; 3],
     settings: &EstimatorSettings,
     timings: &mut BTreeMap<String, f64>,
-) -> (Vec<FitSample>, bool, usize, ModelTerms) {
+) -> Result<(Vec<FitSample>, bool, usize, ModelTerms)> {
     use search::fit_albedos;
     let params = &settings.robust;
     let mut cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, params.max_photo_points);
@@ -422,14 +422,14 @@ fn robust_search(
     timings.insert("highlight_check".into(), ms_since(t));
     if excess < HIGHLIGHT_FRACTION {
         // Diffuse only; refitted with the departures its residuals show.
-        let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &lambert, diffuse_fit.theta, EVIDENCE_SIGMAS), params.departures, params.evidence_fraction);
+        let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &lambert, diffuse_fit.theta, EVIDENCE_SIGMAS, prepared)?, params.departures, params.evidence_fraction);
         let mut fit = diffuse_fit;
         if terms.any() {
             cloud.set_terms(terms.terms());
             fit = fit_albedos(&cloud, &lambert, diffuse_fit.theta, 0.0, &pattern(WARM_STEP), params);
         }
         let fit = FitSample { specular_albedo: 0.0, ..sample(ROUGHNESS_RANGE.1, &fit) };
-        return (vec![fit], false, 0, terms);
+        return Ok((vec![fit], false, 0, terms));
     }
 
     let t = Instant::now();
@@ -445,13 +445,13 @@ fn robust_search(
     let best = fits[chosen];
     let at_best = SphereSamples::render(integrator, sphere, base_cd, best.roughness, params);
     let theta = Vec4::new(best.diffuse_albedo[0], best.diffuse_albedo[1], best.diffuse_albedo[2], best.specular_albedo);
-    let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &at_best, theta, EVIDENCE_SIGMAS), params.departures, params.evidence_fraction);
+    let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &at_best, theta, EVIDENCE_SIGMAS, prepared)?, params.departures, params.evidence_fraction);
     if terms.any() {
         cloud.set_terms(terms.terms());
         (fits, chosen) = profile_search(&cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
     }
     timings.insert("departures".into(), ms_since(t));
-    (fits, true, chosen, terms)
+    Ok((fits, true, chosen, terms))
 }
 
 /// The profile of the loss over the roughness grid, the albedos fitted at each m (starting

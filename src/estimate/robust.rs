@@ -15,7 +15,10 @@
 //! * This module is the loss; `search.rs` minimises it over the albedos at each m and
 //!   `robust_search` (mod.rs) over m, as a profile.
 
+use crate::cv;
+use crate::error::Result;
 use crate::image::luminance;
+use super::prepare::PreparedPhoto;
 use crate::render::{diffuse_basis, specular_basis, AnalysisSphere, Integrator};
 use crate::render::sphere::patch_normals;
 use glam::{Vec3, Vec4};
@@ -66,11 +69,11 @@ impl Default for RobustParams {
             max_evaluations: 400,
             highlight_patch: 17,
             anchor_starts: 2,
-            // Off by default: on a merged, white-balanced bracketed capture of a convex object
-            // (tests/process.rs, highlight clipped in every bracket) the evidence passed the
-            // threshold for both terms (2.6 % and 4.3 %) and the refit collapsed m to 0.005;
-            // `auto` is measured on the dev set in the README.
-            departures: DepartureMode::Never,
+            // Chosen per capture from connected regions of departing pixels (the README's dev-set
+            // table). Counting scattered pixels instead, the merge noise of a bracketed convex
+            // capture (tests/process.rs, highlight clipped in every bracket) passed the threshold
+            // and the refit collapsed m to 0.005.
+            departures: DepartureMode::Auto,
             evidence_fraction: 0.008,
         }
     }
@@ -92,9 +95,10 @@ pub struct Terms {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DepartureMode {
-    /// Each departure where the evidence of a fit without it passes `evidence_fraction`.
+    /// Each departure where the evidence of a fit without it passes `evidence_fraction` (the
+    /// default).
     Auto,
-    /// Never (the plain convex premise; the default, see `RobustParams::default`).
+    /// Never (the plain convex premise).
     Never,
     /// Both departures on every capture (for measuring what they cost where absent).
     Always,
@@ -102,6 +106,16 @@ pub enum DepartureMode {
 
 /// Noise levels beyond which a pixel's residual is evidence of a departure.
 pub const EVIDENCE_SIGMAS: f32 = 3.0;
+
+/// Smallest connected region of departing pixels that counts as evidence, as a share of the
+/// mask's pixels (at least [`EVIDENCE_MIN_REGION_PX`]): 16 of the ~16 000 prepared pixels of a
+/// dev capture. Measured on the classification maps of six captures: a merged bracketed
+/// convex capture's scattered departures form regions of at most 24 pixels (0.2 % of its mask
+/// in regions this large), a vase's shadowed foot one of 1055, a teapot's shadow lines 17-73.
+pub const EVIDENCE_MIN_REGION: f32 = 0.001;
+
+/// Lower bound of [`EVIDENCE_MIN_REGION`] in pixels, for small photos.
+pub const EVIDENCE_MIN_REGION_PX: usize = 8;
 
 /// One departure's decision, as material.json records it.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -529,35 +543,52 @@ impl Departures {
     }
 }
 
-/// Evidence for each departure at `theta`: the weighted fraction of photo pixels whose residual
-/// to the nearest sphere colour is more than `k` noise levels along it and mostly along it
-/// (its remainder smaller than that part). Returns (shadowing, interreflection).
-pub fn departure_evidence(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, k: f32) -> (f32, f32) {
-    let rho_d = [theta.x, theta.y, theta.z];
+/// Which departures each photo colour `pixels[i]` (linear RGB) shows at `theta`: bit 0 shadowing,
+/// bit 1 interreflection, set where its residual to the nearest sphere colour is more than `k`
+/// noise levels along the departure and mostly along it (its remainder smaller than that part).
+pub fn departure_classes(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, k: f32, pixels: &[[f32; 3]]) -> Vec<u8> {
     let (t, tree) = colour_surface(cloud, samples, theta);
+    pixels.iter().map(|&c| departure_class(cloud, samples, theta, k, &t, &tree, t_of(c, cloud.eps))).collect()
+}
+
+fn departure_class(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, k: f32, t: &[[f32; 3]], tree: &KdTree3, p: [f32; 3]) -> u8 {
+    let rho_d = [theta.x, theta.y, theta.z];
     let all = Departures { terms: Terms { shadowing: true, interreflection: true }, ..Departures::new(cloud, samples, rho_d) };
-    let (mut shadow, mut inter, mut total) = (0.0f64, 0.0f64, 0.0f64);
-    for (p, &w) in cloud.points.iter().zip(&cloud.weights) {
-        let j = tree.nearest_one::<SquaredEuclidean>(p).item as usize;
-        let ts = Vec3::from(t[j]);
-        let e = Vec3::from(*p) - ts;
-        let [ds, di] = all.directions(ts);
-        let evident = |d: Option<Vec3>| {
-            d.is_some_and(|d| {
-                let along = e.dot(d);
-                along > k * cloud.sigma && (e - along * d).length() < along
-            })
-        };
-        if evident(ds) {
-            shadow += w as f64;
+    let j = tree.nearest_one::<SquaredEuclidean>(&p).item as usize;
+    let ts = Vec3::from(t[j]);
+    let e = Vec3::from(p) - ts;
+    let [ds, di] = all.directions(ts);
+    let evident = |d: Option<Vec3>| {
+        d.is_some_and(|d| {
+            let along = e.dot(d);
+            along > k * cloud.sigma && (e - along * d).length() < along
+        })
+    };
+    evident(ds) as u8 | (evident(di) as u8) << 1
+}
+
+/// Evidence for each departure at `theta`: the share of the prepared photo's in-mask pixels
+/// that show it ([`departure_classes`]) in 8-connected regions of at least
+/// [`EVIDENCE_MIN_REGION`] of the mask. A shadowed or interreflecting part of an object is a
+/// region; scattered pixels (a merge's colour noise, JPEG blocks) are not evidence. Returns
+/// (shadowing, interreflection).
+pub fn departure_evidence(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, k: f32, photo: &PreparedPhoto) -> Result<(f32, f32)> {
+    let classes = departure_classes(cloud, samples, theta, k, &photo.pixels);
+    let (w, h) = (photo.mask.width, photo.mask.height);
+    let n = classes.len().max(1);
+    let min_region = ((EVIDENCE_MIN_REGION * n as f32).ceil() as usize).max(EVIDENCE_MIN_REGION_PX);
+    let share = |bit: u8| -> Result<f32> {
+        let mut binary = vec![false; w * h];
+        let mut class = classes.iter();
+        for (b, &inside) in binary.iter_mut().zip(&photo.mask.inside) {
+            if inside {
+                *b = class.next().is_some_and(|c| c & bit != 0);
+            }
         }
-        if evident(di) {
-            inter += w as f64;
-        }
-        total += w as f64;
-    }
-    let t = total.max(1.0);
-    ((shadow / t) as f32, (inter / t) as f32)
+        let sizes = cv::region_sizes(&binary, w, h)?;
+        Ok(sizes.iter().filter(|&&s| s >= min_region).sum::<usize>() as f32 / n as f32)
+    };
+    Ok((share(1)?, share(2)?))
 }
 
 /// Weighted fraction of photo pixels more than `k` noise levels brighter (in every channel's
