@@ -163,3 +163,70 @@ fn brdf_is_reciprocal_and_passes_the_white_furnace() {
     assert!((Lobe::Beckmann.g1(1.0, 0.1) - 1.0).abs() < 1e-6);
     assert!(Lobe::Beckmann.g1(0.05, 0.3) < 1.0);
 }
+
+/// swatch's shading (`Integrator`, conventions.md's model) against the independent path tracer
+/// (Mitsuba 3) on the five dev captures whose shape is a sphere: each mask pixel's normal follows
+/// from the orthographic camera and the disc the mask covers, so the truth parameters give a
+/// render to compare with the photo pixel by pixel (every third pixel along each axis, normals
+/// up to 81 degrees from the view). Measured: the photo over the render per channel 0.996-1.001,
+/// on diffuse-only pixels 0.999-1.003, on pixels the highlight dominates 0.973-0.996 (lowest on
+/// the sharp lobe under workshop, where a pixel's box filter averages the peak that the render
+/// samples at the pixel centre). The estimator's dev-set errors are therefore not a model
+/// mismatch between swatch's renderer and the path tracer.
+#[test]
+fn shading_agrees_with_the_independent_path_tracer_on_the_dev_spheres() {
+    let shared = crate::need_shared!();
+    let mut checked = 0;
+    for dir in swatch::devset::capture_dirs(&shared.join("data")) {
+        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if !name.contains("_sphere_") {
+            continue;
+        }
+        let cap = swatch::devset::load(&dir).expect("dev capture");
+        let t = cap.truth;
+        let integ = Integrator::new(&cap.probe);
+        let plan = integ.specular_plan(t.roughness);
+        let (w, h) = (cap.mask.width, cap.mask.height);
+        let inside: Vec<(usize, usize)> = (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).filter(|&(x, y)| cap.mask.inside[y * w + x]).collect();
+        let n = inside.len() as f64;
+        let cx = inside.iter().map(|p| p.0 as f64 + 0.5).sum::<f64>() / n;
+        let cy = inside.iter().map(|p| p.1 as f64 + 0.5).sum::<f64>() / n;
+        // The mask holds the pixels the disc covers fully: about half a pixel inside its rim.
+        let r = (n / std::f64::consts::PI).sqrt() + 0.6;
+        let (mut photo, mut model) = ([0.0f64; 3], [0.0f64; 3]);
+        let (mut photo_diffuse, mut model_diffuse, mut photo_highlight, mut model_highlight) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for &(x, y) in inside.iter().filter(|p| p.0 % 3 == 0 && p.1 % 3 == 0) {
+            let (nx, ny) = (((x as f64 + 0.5 - cx) / r) as f32, (-(y as f64 + 0.5 - cy) / r) as f32);
+            let rr = nx * nx + ny * ny;
+            if rr >= 0.98 {
+                continue;
+            }
+            let basis = plan.shade(Vec3::new(nx, ny, (1.0 - rr).sqrt()));
+            let m = basis.radiance(t.diffuse_albedo, t.specular_albedo);
+            let specular: f32 = (0..3).map(|k| t.specular_albedo * basis.cs_a[k] + basis.cs_b[k]).sum();
+            let total: f32 = m.iter().sum();
+            let p = cap.photo.pixels[y * w + x];
+            for k in 0..3 {
+                photo[k] += p[k] as f64;
+                model[k] += m[k] as f64;
+            }
+            let p_total: f64 = p.iter().map(|&v| v as f64).sum();
+            if specular > 0.5 * total {
+                (photo_highlight, model_highlight) = (photo_highlight + p_total, model_highlight + total as f64);
+            } else if specular < 0.05 * total {
+                (photo_diffuse, model_diffuse) = (photo_diffuse + p_total, model_diffuse + total as f64);
+            }
+        }
+        let ratio: [f64; 3] = std::array::from_fn(|k| photo[k] / model[k]);
+        let diffuse = photo_diffuse / model_diffuse;
+        eprintln!("{name}: photo / render per channel {ratio:.4?}, diffuse-only pixels {diffuse:.4}, highlight pixels {:.4} (none: NaN)", photo_highlight / model_highlight);
+        assert!(ratio.iter().all(|r| (r - 1.0).abs() < 0.01), "{name}: {ratio:?}");
+        assert!((diffuse - 1.0).abs() < 0.01, "{name}: diffuse-only {diffuse}");
+        if model_highlight > 0.0 {
+            let highlight = photo_highlight / model_highlight;
+            assert!((highlight - 1.0).abs() < 0.05, "{name}: highlight {highlight}");
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 5, "the dev sets hold five sphere captures");
+}
