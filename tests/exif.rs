@@ -202,6 +202,17 @@ fn malformed_exif_still_gives_the_exposure_exiftool_reads_with_a_warning() {
     let (mut spoilt_bytes, first_entry) = Tiff::new(spoilt).bytes();
     spoilt_bytes[first_entry + 8..first_entry + 12].copy_from_slice(&1_000_000u32.to_be_bytes());
     cases.push(("value_past_end", spoilt_bytes, 1.0 / 64.0, "past the end"));
+    // A 5-byte maker note first puts ExposureTime's value at an odd offset.
+    let mut odd = vec![(0x927c, 7, 5, vec![1; 5])];
+    odd.extend(standard_entries());
+    cases.push(("odd_offset", Tiff::new(odd).bytes().0, 1.0 / 64.0, "odd offset"));
+    // A maker note whose value offset points into IFD0.
+    let mut overlapping = vec![(0x927c, 7, 16, vec![0; 16])];
+    overlapping.extend(standard_entries());
+    let (mut overlap_bytes, first_entry) = Tiff::new(overlapping).bytes();
+    overlap_bytes[first_entry + 8..first_entry + 12].copy_from_slice(&8u32.to_be_bytes());
+    cases.push(("overlaps_ifd0", overlap_bytes, 1.0 / 64.0, "overlaps IFD0"));
+    cases.push(("no_exif_version", Tiff::new(standard_entries()).bytes().0, 1.0 / 64.0, "no ExifVersion"));
     // No ExposureTime, only ShutterSpeedValue (APEX Tv = 6: 1/64 s).
     let apex = vec![(0x9201, 10, 1, rational(6, 1)), (0x829d, 5, 1, rational(8, 1))];
     cases.push(("apex_only", Tiff::new(apex).bytes().0, 1.0 / 64.0, "ShutterSpeedValue"));
@@ -219,6 +230,15 @@ fn malformed_exif_still_gives_the_exposure_exiftool_reads_with_a_warning() {
             }
         }
     }
+
+    // The same tags with the ExifVersion the standard requires: nothing to report.
+    let mut clean = standard_entries();
+    clean.push((0x9000, 7, 4, b"0232".to_vec()));
+    let path = dir.join("clean.jpg");
+    jpeg_with_tiff(&path, 60, Tiff::new(clean).bytes().0);
+    let e = read_exif_exposure(&std::fs::read(&path).expect("read"));
+    assert_eq!(e.exposure_time, Some(1.0 / 64.0), "{e:?}");
+    assert!(e.problems.is_empty(), "a well-formed file: {e:?}");
 
     // A loose APP1 header ("Exif\0\xff"), which exiftool accepts too.
     let path = dir.join("loose_header.jpg");

@@ -10,9 +10,10 @@
 //! standard's (SRATIONAL, DOUBLE, LONG, ...); `ShutterSpeedValue` / `ApertureValue` (APEX)
 //! when `ExposureTime` / `FNumber` are missing; `RecommendedExposureIndex`,
 //! `StandardOutputSensitivity` or `ISOSpeed` when `ISOSpeedRatings` is. Odd value offsets,
-//! values overlapping an IFD and missing tags that the standard requires (`ExifVersion`, ...)
-//! do not matter to the parser and are not reported. Owns no decision about what is a usable
-//! exposure: [`crate::hdr::brackets`] checks the values.
+//! values overlapping an IFD and a missing `ExifVersion` (required by the standard) do not
+//! matter to the parser; [`structure_problems`] walks the TIFF structure for them and they are
+//! reported too. Owns no decision about what is a usable exposure: [`crate::hdr::brackets`]
+//! checks the values.
 
 use std::io::Cursor;
 
@@ -84,6 +85,7 @@ pub fn read_exif_exposure(bytes: &[u8]) -> ExifExposure {
     };
     let fields: Vec<&Field> = exif.fields().collect();
     let mut problems = std::mem::take(&mut out.problems);
+    problems.extend(structure_problems(exif.buf()));
 
     out.exposure_time = find_number(&fields, tag::EXPOSURE_TIME, "ExposureTime", "RATIONAL", &mut problems);
     if out.exposure_time.is_none() {
@@ -116,6 +118,96 @@ pub fn read_exif_exposure(bytes: &[u8]) -> ExifExposure {
     out.white_balance = find_number(&fields, tag::WHITE_BALANCE, "WhiteBalance", "SHORT", &mut problems).filter(|w| w.fract() == 0.0 && *w >= 0.0).map(|w| w as u32);
     out.problems = problems;
     out
+}
+
+/// TIFF tags that point at a sub-IFD: Exif, GPS, Interoperability.
+const SUB_IFD_TAGS: [u16; 3] = [0x8769, 0x8825, 0xa005];
+
+/// `ExifVersion`, which the standard requires in the Exif IFD.
+const EXIF_VERSION: u16 = 0x9000;
+
+/// Bytes of one value of TIFF type `typ` (0 for an unknown type).
+fn type_size(typ: u16) -> usize {
+    match typ {
+        1 | 2 | 6 | 7 => 1,
+        3 | 8 => 2,
+        4 | 9 | 11 => 4,
+        5 | 10 | 12 => 8,
+        _ => 0,
+    }
+}
+
+/// What exiftool warns about in a TIFF structure `tiff` (header, IFD0 and the IFDs it chains or
+/// points at) and the `exif` crate passes over: a value at an odd offset (TIFF aligns them to
+/// words), a value overlapping an IFD, an Exif IFD without `ExifVersion`. Structural damage the
+/// parser reports itself (offsets past the end, loops) is left to it.
+pub fn structure_problems(tiff: &[u8]) -> Vec<String> {
+    let little = match tiff.get(..4) {
+        Some(b"II*\0") => true,
+        Some(b"MM\0*") => false,
+        _ => return Vec::new(),
+    };
+    let u16_at = |at: usize| tiff.get(at..at + 2).map(|b| if little { u16::from_le_bytes([b[0], b[1]]) } else { u16::from_be_bytes([b[0], b[1]]) });
+    let u32_at = |at: usize| {
+        tiff.get(at..at + 4).map(|b| {
+            let b = [b[0], b[1], b[2], b[3]];
+            if little { u32::from_le_bytes(b) } else { u32::from_be_bytes(b) }
+        })
+    };
+    // (offset, name) of each IFD to walk; their byte ranges, then the out-of-line values.
+    let mut queue: Vec<(usize, String)> = u32_at(4).map(|o| (o as usize, "IFD0".to_string())).into_iter().collect();
+    let mut ifds: Vec<(usize, usize, String)> = Vec::new();
+    let mut values: Vec<(u16, usize, usize, String)> = Vec::new();
+    let mut problems = Vec::new();
+    while let Some((at, name)) = queue.pop() {
+        if ifds.len() >= 16 || ifds.iter().any(|i| i.0 == at) {
+            continue;
+        }
+        let Some(count) = u16_at(at) else { continue };
+        let end = at + 2 + 12 * usize::from(count) + 4;
+        if end > tiff.len() {
+            continue;
+        }
+        ifds.push((at, end, name.clone()));
+        let mut has_version = false;
+        for k in 0..usize::from(count) {
+            let e = at + 2 + 12 * k;
+            let (Some(tag), Some(typ), Some(n), Some(field)) = (u16_at(e), u16_at(e + 2), u32_at(e + 4), u32_at(e + 8)) else { continue };
+            has_version |= tag == EXIF_VERSION;
+            if SUB_IFD_TAGS.contains(&tag) {
+                let sub = match tag {
+                    0x8769 => "the Exif IFD",
+                    0x8825 => "the GPS IFD",
+                    _ => "the Interoperability IFD",
+                };
+                queue.push((field as usize, sub.to_string()));
+            }
+            let size = type_size(typ).saturating_mul(n as usize);
+            if size > 4 {
+                values.push((tag, field as usize, size, name.clone()));
+            }
+        }
+        if name == "the Exif IFD" && !has_version {
+            problems.push("the Exif IFD has no ExifVersion, which the standard requires".to_string());
+        }
+        if name == "IFD0" {
+            if let Some(next) = u32_at(end - 4).filter(|&n| n != 0) {
+                queue.push((next as usize, "IFD1".to_string()));
+            }
+        }
+    }
+    for (tag, at, size, ifd) in values {
+        if at + size > tiff.len() {
+            continue;
+        }
+        if at % 2 == 1 {
+            problems.push(format!("the value of tag 0x{tag:04x} in {ifd} is at an odd offset ({at}; TIFF aligns values to 2 bytes)"));
+        }
+        if let Some((_, _, other)) = ifds.iter().find(|(s, e, _)| at < *e && *s < at + size) {
+            problems.push(format!("the value of tag 0x{tag:04x} in {ifd} overlaps {other}"));
+        }
+    }
+    problems
 }
 
 /// One of the `exif` crate's parse errors in words a photographer can pass on.

@@ -126,7 +126,8 @@ impl Camera {
     }
 }
 
-/// EXIF (TIFF structure) recording `shot`: ExposureTime, FNumber, ISO, WhiteBalance manual.
+/// EXIF (TIFF structure) recording `shot`: ExposureTime, FNumber, ISO, WhiteBalance manual,
+/// and the ExifVersion the standard requires.
 pub fn exif_for(shot: &Shot) -> Result<Vec<u8>> {
     use exif::{Field, In, Rational, Tag, Value};
     let n = (shot.n * 10.0).round() as u32;
@@ -135,6 +136,7 @@ pub fn exif_for(shot: &Shot) -> Result<Vec<u8>> {
         Field { tag: Tag::FNumber, ifd_num: In::PRIMARY, value: Value::Rational(vec![Rational { num: n, denom: 10 }]) },
         Field { tag: Tag::PhotographicSensitivity, ifd_num: In::PRIMARY, value: Value::Short(vec![shot.iso]) },
         Field { tag: Tag::WhiteBalance, ifd_num: In::PRIMARY, value: Value::Short(vec![1]) },
+        Field { tag: Tag::ExifVersion, ifd_num: In::PRIMARY, value: Value::Undefined(b"0232".to_vec(), 0) },
     ];
     let mut writer = exif::experimental::Writer::new();
     for f in &fields {
