@@ -286,7 +286,8 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
     let json = MaterialJson::new(&inputs.name, &est, &settings, wb, &probe_warnings);
     package::write_package(&out, |dir| {
         package::write_json(dir, "material.json", &json)?;
-        package::write_renders(dir, &sphere, &photo, &mask)
+        package::write_renders(dir, &sphere, &photo, &mask)?;
+        crate::report::write_package_report(dir, None)
     })?;
     let b = &est.brdf;
     let nw = json.diagnostics.warnings.len();
@@ -379,8 +380,13 @@ fn run_merge(a: MergeArgs) -> Result<()> {
         Some(toml) => CaptureSpec::load(&toml)?.exposures,
         None => Default::default(),
     };
+    // Five stages on a terminal: reading, aligning, the response, merging, writing.
+    let progress = crate::progress::bar(5, "merge");
+    progress.set_message(format!("reading the brackets in {}", a.brackets.display()));
     let mut set = hdr::read_brackets(&a.brackets, &exposures)?;
     let t_read = t0.elapsed();
+    progress.inc(1);
+    progress.set_message(if a.no_align { "not aligning (--no-align)" } else { "aligning" });
     if set.depth() == hdr::brackets::BitDepth::Sixteen && (a.response.is_some() || a.save_response.is_some()) {
         return Err(Error::Usage(
             "16-bit brackets are taken as linear and have no response curve: drop --response / --save-response".into(),
@@ -388,6 +394,8 @@ fn run_merge(a: MergeArgs) -> Result<()> {
     }
     let offsets = if a.no_align { Vec::new() } else { hdr::align::align(&mut set, &AlignSettings::default())? };
     let t_align = t0.elapsed();
+    progress.inc(1);
+    progress.set_message("camera response");
     let response = match (&a.response, set.depth()) {
         (Some(p), _) => Some(Response::load(p)?),
         (None, hdr::brackets::BitDepth::Eight) => {
@@ -400,10 +408,15 @@ fn run_merge(a: MergeArgs) -> Result<()> {
         (None, hdr::brackets::BitDepth::Sixteen) => None,
     };
     let t_response = t0.elapsed();
+    progress.inc(1);
+    progress.set_message("merging");
     let merged = hdr::merge(&set, response.as_ref(), &MergeSettings::mode(a.mode))?;
     let t_merge = t0.elapsed();
+    progress.inc(1);
+    progress.set_message(format!("writing {}", a.out.display()));
     io::write_exr(&a.out, &merged.image)?;
     let t_write = t0.elapsed();
+    progress.finish_and_clear();
     let moved = offsets.iter().filter(|&&o| o != (0, 0)).count();
     let ms = |d: std::time::Duration| d.as_millis();
     println!(
@@ -446,12 +459,14 @@ fn run_watch(a: WatchArgs) -> Result<()> {
     }
     // Operator log lines at info level unless RUST_LOG says otherwise.
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    // With --once on a terminal, a bar counts the jobs and the log lines print above it.
+    let progress = if a.once { crate::progress::bar(0, "captures") } else { indicatif::ProgressBar::hidden() };
     let dispatch = tracing::Dispatch::new(tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_writer(std::io::stderr)
+        .with_ansi(crate::progress::wanted())
+        .with_writer(crate::progress::AboveBar::new(progress.clone()))
         .finish());
-    let summary = tracing::dispatcher::with_default(&dispatch, || crate::watch::run(&cfg, a.once, stop))?;
+    let summary = tracing::dispatcher::with_default(&dispatch, || crate::watch::daemon::run_with_progress(&cfg, a.once, stop, &progress))?;
     if a.once && summary.failed > 0 {
         return Err(Error::Usage(format!(
             "{} of {} captures failed (see error.json in their outbox folders)",
@@ -468,6 +483,9 @@ fn run_status(a: StatusArgs) -> Result<()> {
         return Err(Error::invalid(journal.path(), "no journal here: is this the outbox of a `swatch watch` station?"));
     }
     let entries = journal.read()?;
+    // The station's summary (queue, one row per capture: what outbox/index.html shows), then
+    // the journal's.
+    print!("{}", crate::report::StationSummary::from_entries(&a.outbox, &entries, None)?.text(a.last));
     print!("{}", crate::watch::journal::summary(&entries, a.last));
     Ok(())
 }

@@ -154,6 +154,24 @@ pub fn median_in_place(values: &mut [f32]) -> Option<f32> {
     Some(*values.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1)
 }
 
+/// `img` resampled (bilinear, Triangle filter: no overshoot) to at least `min_width` pixels
+/// wide, aspect kept; returned as is when already that wide. Non-finite pixels become 0.
+pub fn widened_to(img: RgbImage, min_width: usize) -> RgbImage {
+    if img.width >= min_width || img.width == 0 || img.height == 0 {
+        return img;
+    }
+    let height = (img.height * min_width).div_ceil(img.width);
+    // `image` clamps float pixels to [0, 1] when resizing: resample radiance divided by its maximum.
+    let finite = |c: f32| if c.is_finite() { c.max(0.0) } else { 0.0 };
+    let max = img.pixels.iter().flatten().map(|&c| finite(c)).fold(0.0f32, f32::max);
+    let k = if max > 0.0 { 1.0 / max } else { 1.0 };
+    let buf = ::image::Rgb32FImage::from_fn(img.width as u32, img.height as u32, |x, y| {
+        ::image::Rgb(img.get(x as usize, y as usize).map(|c| finite(c) * k))
+    });
+    let out = ::image::imageops::resize(&buf, min_width as u32, height as u32, ::image::imageops::FilterType::Triangle);
+    RgbImage::from_pixels(min_width, height, out.pixels().map(|p| p.0.map(|c| c / k)).collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -194,5 +212,26 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn widening_keeps_radiance_above_one() {
+        // A horizontal ramp of radiance 100..700: resampled linearly it stays a ramp (the
+        // closed-form reference), far above the [0, 1] `image` clamps floats to.
+        let (w, h) = (64usize, 10usize);
+        let ramp = |x: f32| 100.0 + 600.0 * x / (w - 1) as f32;
+        let img = RgbImage::from_pixels(w, h, (0..w * h).map(|i| [ramp((i % w) as f32); 3]).collect());
+        let out = widened_to(img.clone(), 256);
+        assert_eq!((out.width, out.height), (256, 40));
+        for x in 8..248 {
+            // Output pixel centre x + 0.5 maps to input coordinate (x + 0.5) / 4 - 0.5.
+            let want = ramp((x as f32 + 0.5) / 4.0 - 0.5);
+            let got = out.get(x, 20)[0];
+            assert!((got - want).abs() < 0.01 * want, "x {x}: {got} for {want}");
+        }
+        assert_eq!(widened_to(img.clone(), 64), img, "already wide enough: unchanged");
+        let mut nan = img;
+        nan.pixels[5] = [f32::NAN, f32::INFINITY, -1.0];
+        assert!(widened_to(nan, 200).pixels.iter().flatten().all(|c| c.is_finite() && *c >= 0.0));
     }
 }

@@ -7,8 +7,8 @@
 //! description (`capture`), the light probe
 //! (`probe`), the reflectance model (`brdf`), rendering under the probe (`render`),
 //! mesostructure exemplars (`mesostructure`), the estimator (`estimate`), the material
-//! package (`package`), the whole capture-to-package pipeline (`process`) and the command
-//! line (`cli`).
+//! package (`package`), the whole capture-to-package pipeline (`process`), the station daemon (`watch`),
+//! the operator's pages (`report`), progress bars (`progress`) and the command line (`cli`).
 
 #![deny(unsafe_code)]
 #![warn(missing_docs, missing_debug_implementations)]
@@ -30,6 +30,8 @@ pub mod devset;
 pub mod package;
 pub mod process;
 pub mod watch;
+pub mod report;
+pub mod progress;
 pub mod cli;
 
 pub use error::{Error, Result};

@@ -241,11 +241,12 @@ pub fn write_json(dir: &Path, name: &str, value: &impl Serialize) -> Result<()> 
     std::fs::write(&path, text + "\n").map_err(|e| Error::io(&path, "writing", e))
 }
 
-/// Writes the sphere and the preview of an estimate into `dir`.
+/// Writes the sphere and the preview of an estimate into `dir` (the preview resampled up to
+/// at least [`crate::report::PREVIEW_MIN_WIDTH_PX`] wide when smaller).
 pub fn write_renders(dir: &Path, sphere: &RgbImage, exemplar: &RgbImage, mask: &Mask) -> Result<()> {
     io::write_exr(&dir.join("sphere.exr"), sphere)?;
     let exposure = preview_exposure(exemplar, mask);
     let (x, y, w, h) = mask.bounding_box().unwrap_or((0, 0, exemplar.width, exemplar.height));
-    let preview = side_by_side(&exemplar.crop(x, y, w, h), sphere);
+    let preview = crate::image::widened_to(side_by_side(&exemplar.crop(x, y, w, h), sphere), crate::report::PREVIEW_MIN_WIDTH_PX);
     io::write_png_srgb(&dir.join("preview.png"), &preview, exposure)
 }

@@ -336,6 +336,12 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     let gains = outcome.gains();
     let white_balance = WhiteBalance { source: if outcome.reading.is_some() { "chart" } else { "none" }, gains };
     let View { image: mut exemplar_image, clipped: exemplar_clipped, source: exemplar_source, .. } = exemplar;
+    // report.html's chart figure, while the whole photo is in memory.
+    let chart_figure = outcome.reading.as_ref().and_then(|r| {
+        crate::report::ChartFigure::new(&exemplar_image, r, settings.chart.inset)
+            .map_err(|e| tracing::warn!("report.html gets no chart figure: {e}"))
+            .ok()
+    });
     // The master tile of [mesostructure], white-balanced, at the photo's full resolution.
     let master_tile = match &spec.mesostructure {
         Some(ms) => {
@@ -451,10 +457,10 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
         package::write_renders(dir, &sphere, &prepared.image, &prepared.mask)?;
         io::write_exr(&dir.join("exemplar_hdr.exr"), &prepared.image)?;
         io::write_exr(&dir.join("probe_hdr.exr"), &probe.image)?;
-        match &meso {
-            Some((m, micro)) => mesostructure::write_mesostructure(dir, m, micro.as_ref().unwrap_or(&est.brdf), &integrator),
-            None => Ok(()),
+        if let Some((m, micro)) = &meso {
+            mesostructure::write_mesostructure(dir, m, micro.as_ref().unwrap_or(&est.brdf), &integrator)?;
         }
+        crate::report::write_package_report(dir, chart_figure.as_ref())
     })
     .stage("write")?;
     timings.insert("write".to_string(), ms_since(t));

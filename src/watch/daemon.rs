@@ -70,6 +70,8 @@ enum Outcome {
 }
 
 struct Ctx {
+    /// Captures a worker is processing now (claimed, not finished): the index's "running".
+    running: std::sync::Mutex<HashSet<String>>,
     outbox: PathBuf,
     claims: PathBuf,
     journal: Journal,
@@ -81,6 +83,12 @@ struct Ctx {
 /// Runs the daemon until `stop` is set, or with `once` until every capture complete at
 /// startup is processed.
 pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<RunSummary> {
+    run_with_progress(cfg, once, stop, &indicatif::ProgressBar::hidden())
+}
+
+/// [`run`], counting finished jobs of this run on `progress` (its length: this run's jobs
+/// finished plus those outstanding).
+pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>, progress: &indicatif::ProgressBar) -> Result<RunSummary> {
     if let Some(r) = &cfg.response {
         // Fail at start-up, not once per capture, when the configured response is unusable.
         crate::hdr::Response::load(r)?;
@@ -97,7 +105,7 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
         response: cfg.response.clone(),
         ..ProcessSettings::default()
     };
-    let ctx = Arc::new(Ctx { outbox: cfg.outbox.clone(), claims, journal, settings, stop: stop.clone(), host: hostname() });
+    let ctx = Arc::new(Ctx { running: Default::default(), outbox: cfg.outbox.clone(), claims, journal, settings, stop: stop.clone(), host: hostname() });
     info!(inbox = %cfg.inbox.display(), outbox = %cfg.outbox.display(), workers = cfg.workers, settle_ms = cfg.settle_ms, once, "station started");
 
     // Events only wake the loop; the scan decides.
@@ -137,6 +145,7 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
     // Captures another daemon holds: not offered again before this time.
     let mut busy_until: HashMap<String, Instant> = HashMap::new();
     let mut summary = RunSummary::default();
+    let mut pages = Pages::default();
     loop {
         for (job, outcome) in res_rx.try_iter() {
             in_flight.remove(&job.name);
@@ -191,6 +200,9 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
                 }
             }
         }
+        progress.set_length((summary.done + summary.failed + outstanding) as u64);
+        progress.set_position((summary.done + summary.failed) as u64);
+        pages.refresh(&ctx, outstanding, scan.pending, &summary, true);
         if once && outstanding == 0 && scan.pending == 0 && in_flight.is_empty() {
             break;
         }
@@ -236,6 +248,8 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
                     Outcome::AlreadyFinished => summary.skipped += 1,
                     _ => {}
                 }
+                progress.inc(1);
+                pages.refresh(&ctx, in_flight.len(), 0, &summary, true);
             }
             Err(_) => break,
         }
@@ -249,6 +263,8 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
         warn!(?names, "grace period over: leaving unfinished jobs (journalled claimed, redone on restart)");
         remove_own_staging(&cfg.outbox);
     }
+    pages.refresh(&ctx, in_flight.len(), 0, &summary, false);
+    progress.finish_and_clear();
     info!(done = summary.done, failed = summary.failed, skipped = summary.skipped, "station stopped");
     Ok(summary)
 }
@@ -302,6 +318,7 @@ fn work(job: &Ready, ctx: &Ctx) -> Outcome {
         return Outcome::Busy;
     }
     info!(capture = %job.name, version = %job.version, "claimed");
+    ctx.running.lock().unwrap_or_else(|p| p.into_inner()).insert(job.name.clone());
 
     let dest = ctx.outbox.join(&job.name);
     let t = Instant::now();
@@ -365,9 +382,39 @@ fn work(job: &Ready, ctx: &Ctx) -> Outcome {
     if let Err(e) = ctx.journal.append(&entry) {
         warn!(capture = %job.name, "{e}");
     }
+    ctx.running.lock().unwrap_or_else(|p| p.into_inner()).remove(&job.name);
     let _ = std::fs::remove_file(&claim_path);
     drop(claim);
     outcome
+}
+
+/// `outbox/index.html` and `queue.json`, rewritten by the main loop whenever the queue state
+/// or a job's outcome changed (so after every job), never by the workers.
+#[derive(Default)]
+struct Pages {
+    last: Option<(usize, usize, Vec<String>, RunSummary, bool)>,
+}
+
+impl Pages {
+    /// Rewrites the pages when anything they show changed since the last write. `outstanding`:
+    /// complete captures not finished (running ones included); `arriving`: not settled yet.
+    fn refresh(&mut self, ctx: &Ctx, outstanding: usize, arriving: usize, summary: &RunSummary, daemon_running: bool) {
+        let running: Vec<String> = {
+            let mut r: Vec<String> = ctx.running.lock().unwrap_or_else(|p| p.into_inner()).iter().cloned().collect();
+            r.sort();
+            r
+        };
+        let waiting = outstanding.saturating_sub(running.len());
+        let key = (waiting, arriving, running.clone(), summary.clone(), daemon_running);
+        if self.last.as_ref() == Some(&key) {
+            return;
+        }
+        let state = crate::report::QueueState::now(waiting, arriving, running, daemon_running);
+        match crate::report::index::refresh(&ctx.outbox, state) {
+            Ok(()) => self.last = Some(key),
+            Err(e) => warn!("writing the station index: {e}"),
+        }
+    }
 }
 
 /// The PID in a `.NAME.staging-PID` / `.NAME.old-PID` folder name.

@@ -1,0 +1,333 @@
+//! What the station has done and is doing, gathered from the outbox: the journal (one row per
+//! capture, its latest line), each package's `material.json` or `error.json`, and the queue
+//! state the daemon leaves in `outbox/queue.json`. `outbox/index.html` ([`super::index`]) and
+//! `swatch status` ([`StationSummary::text`]) show this one summary.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::error::{Error, Result};
+use crate::watch::journal::{Entry, Journal};
+
+/// File name of the queue state in the outbox.
+pub const QUEUE_FILE: &str = "queue.json";
+
+/// Schema identifier of queue.json.
+pub const QUEUE_SCHEMA: &str = "swatch.queue/1";
+
+/// What a running daemon knows that the journal does not: captures waiting for a worker and
+/// captures still arriving. Written by the daemon as `outbox/queue.json` with the index.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct QueueState {
+    /// Always [`QUEUE_SCHEMA`].
+    pub schema: String,
+    /// Complete captures not yet started.
+    pub waiting: usize,
+    /// Capture folders with capture.toml that are still changing (not settled).
+    pub arriving: usize,
+    /// Captures a worker of this daemon is processing now.
+    pub running: Vec<String>,
+    /// Whether the daemon is running (false in its last write, when it stops).
+    pub daemon_running: bool,
+    /// The daemon's process id and host.
+    pub pid: u32,
+    /// Host of the daemon.
+    pub host: String,
+    /// When this state was written, RFC 3339 UTC.
+    pub time: String,
+}
+
+impl QueueState {
+    /// The state of this process now.
+    pub fn now(waiting: usize, arriving: usize, mut running: Vec<String>, daemon_running: bool) -> Self {
+        running.sort();
+        let stamp = Entry::new("", "", "");
+        Self { schema: QUEUE_SCHEMA.into(), waiting, arriving, running, daemon_running, pid: stamp.pid, host: stamp.host, time: stamp.time }
+    }
+
+    /// Reads `outbox/queue.json`; `None` when there is none (no daemon wrote one yet).
+    pub fn read(outbox: &Path) -> Result<Option<Self>> {
+        let path = outbox.join(QUEUE_FILE);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(Error::io(&path, "reading the queue state", e)),
+        };
+        serde_json::from_str(&text).map(Some).map_err(|e| Error::invalid(&path, format!("not a queue state ({QUEUE_SCHEMA}): {e}")))
+    }
+
+    /// Writes `outbox/queue.json` atomically.
+    pub fn write(&self, outbox: &Path) -> Result<()> {
+        let path = outbox.join(QUEUE_FILE);
+        let text = serde_json::to_string_pretty(self).map_err(|e| Error::invalid(&path, format!("serialising: {e}")))?;
+        super::write_text_atomically(&path, &(text + "\n"))
+    }
+}
+
+/// A capture's row state: its latest journal line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RowState {
+    /// A package was written.
+    Done,
+    /// error.json was written.
+    Failed,
+    /// Claimed, not finished (running, or its daemon died: redone on restart).
+    Running,
+}
+
+impl RowState {
+    /// The word shown.
+    pub fn word(self) -> &'static str {
+        match self {
+            RowState::Done => "done",
+            RowState::Failed => "failed",
+            RowState::Running => "running",
+        }
+    }
+}
+
+/// The values of a package's material.json shown on the contact sheet.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MaterialValues {
+    /// `brdf.model`.
+    pub model: String,
+    /// rho_d, linear RGB.
+    pub diffuse_albedo: [f64; 3],
+    /// rho_s.
+    pub specular_albedo: f64,
+    /// m.
+    pub roughness: f64,
+    /// `diagnostics.warnings`.
+    pub warnings: Vec<String>,
+}
+
+impl MaterialValues {
+    /// Reads them from a material.json (the error names the file and the key).
+    pub fn read(path: &Path) -> Result<Self> {
+        let v = read_json(path)?;
+        let bad = |key: &str| Error::invalid(path, format!("{key} is missing or not a finite number"));
+        let number = |ptr: &str| v.pointer(ptr).and_then(Value::as_f64).filter(|x| x.is_finite()).ok_or_else(|| bad(&ptr[1..].replace('/', ".")));
+        let diffuse_albedo = [number("/brdf/diffuse_albedo/0")?, number("/brdf/diffuse_albedo/1")?, number("/brdf/diffuse_albedo/2")?];
+        let warnings = v
+            .pointer("/diagnostics/warnings")
+            .and_then(Value::as_array)
+            .map(|a| a.iter().map(|w| w.as_str().map_or_else(|| w.to_string(), str::to_string)).collect())
+            .unwrap_or_default();
+        Ok(Self {
+            model: v.pointer("/brdf/model").and_then(Value::as_str).unwrap_or("unknown").to_string(),
+            diffuse_albedo,
+            specular_albedo: number("/brdf/specular_albedo")?,
+            roughness: number("/brdf/roughness")?,
+            warnings,
+        })
+    }
+}
+
+/// Why a capture failed, from its error.json (or the journal when that is gone).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Failure {
+    /// The stage that failed.
+    pub stage: String,
+    /// The message (names the file and the problem).
+    pub message: String,
+    /// What the operator should do.
+    pub advice: String,
+}
+
+impl Failure {
+    fn new(stage: &str, message: &str) -> Self {
+        Self { stage: stage.into(), message: message.into(), advice: advice(stage).into() }
+    }
+}
+
+/// What to do about a failure at `stage`.
+pub fn advice(stage: &str) -> &'static str {
+    match stage {
+        "internal" => "swatch itself failed on this capture: report it with the capture folder; the station goes on with the others",
+        "read" => "fix or replace the file the message names in the capture folder in the inbox (or capture.toml); any change makes a new version, which the station processes again",
+        "merge" => "check the brackets the message names (exposure times, EXIF or [exposures] in capture.toml, all frames of one scene); reshoot if needed, then copy the capture again",
+        "chart" => "check the [chart] section of capture.toml or the chart in the photo; or remove [chart] to process without white balance",
+        "mesostructure" => "check [mesostructure] in capture.toml (master_tile inside the photo, exemplar named in calib/mesostructure/manifest.toml)",
+        "write" => "the outbox could not be written: check its free space and permissions; the capture is processed again after a restart",
+        _ => "do what the message says in the capture folder in the inbox; any change makes a new version, which the station processes again",
+    }
+}
+
+/// One capture on the contact sheet.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Row {
+    /// Capture name (its outbox folder).
+    pub capture: String,
+    /// Version of the latest line.
+    pub version: String,
+    /// State of the latest line.
+    pub state: RowState,
+    /// When that line was written, RFC 3339 UTC.
+    pub time: String,
+    /// Milliseconds since the epoch of that line (sort key).
+    pub unix_ms: u64,
+    /// Processing time of the finished job.
+    pub ms: Option<f64>,
+    /// The package's values (done, or a running capture that has an older package).
+    pub material: Option<std::result::Result<MaterialValues, String>>,
+    /// The failure (failed).
+    pub failure: Option<Failure>,
+    /// Whether `<capture>/preview.png` exists.
+    pub has_preview: bool,
+    /// Whether `<capture>/report.html` exists.
+    pub has_report: bool,
+}
+
+/// The station as the outbox shows it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StationSummary {
+    /// The outbox.
+    pub outbox: PathBuf,
+    /// One row per capture, newest first.
+    pub rows: Vec<Row>,
+    /// Capture versions journalled done.
+    pub done: usize,
+    /// Capture versions journalled failed.
+    pub failed: usize,
+    /// Capture versions journalled claimed and not finished.
+    pub claimed: usize,
+    /// The daemon's queue state, when one was written.
+    pub queue: Option<QueueState>,
+}
+
+fn read_json(path: &Path) -> Result<Value> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, "reading", e))?;
+    serde_json::from_str(&text).map_err(|e| Error::invalid(path, format!("not valid JSON: {e}")))
+}
+
+impl StationSummary {
+    /// Gathers the summary of `outbox` from `entries` (its journal) and its folders; `queue`
+    /// is the daemon's state (read from queue.json when `None`).
+    pub fn from_entries(outbox: &Path, entries: &[Entry], queue: Option<QueueState>) -> Result<Self> {
+        // Final state of each (capture, version), as the journal summary counts them.
+        let mut versions: BTreeMap<(&str, &str), &Entry> = BTreeMap::new();
+        let mut latest: BTreeMap<&str, &Entry> = BTreeMap::new();
+        for e in entries {
+            let slot = versions.entry((e.capture.as_str(), e.version.as_str())).or_insert(e);
+            if e.is_final() || !slot.is_final() {
+                *slot = e;
+            }
+            latest.insert(e.capture.as_str(), e);
+        }
+        let count = |s: &str| versions.values().filter(|e| e.state == s).count();
+        let (done, failed, claimed) = (count("done"), count("failed"), count("claimed"));
+        let mut rows: Vec<Row> = latest.values().map(|e| row(outbox, e)).collect();
+        rows.sort_by(|a, b| b.unix_ms.cmp(&a.unix_ms).then_with(|| a.capture.cmp(&b.capture)));
+        let queue = match queue {
+            Some(q) => Some(q),
+            None => QueueState::read(outbox)?,
+        };
+        Ok(Self { outbox: outbox.to_path_buf(), rows, done, failed, claimed, queue })
+    }
+
+    /// Reads the journal and folders of `outbox` (an error when it has no journal).
+    pub fn gather(outbox: &Path) -> Result<Self> {
+        let journal = Journal::new(outbox);
+        if !journal.path().is_file() {
+            return Err(Error::invalid(journal.path(), "no journal here: is this the outbox of a `swatch watch` station?"));
+        }
+        Self::from_entries(outbox, &journal.read()?, None)
+    }
+
+    /// The queue line: waiting, running, done, failed (and where the waiting count comes from).
+    pub fn queue_line(&self) -> String {
+        let running: Vec<&str> = match &self.queue {
+            Some(q) if q.daemon_running => q.running.iter().map(String::as_str).collect(),
+            _ => self.rows.iter().filter(|r| r.state == RowState::Running).map(|r| r.capture.as_str()).collect(),
+        };
+        let (waiting, source) = match &self.queue {
+            Some(q) if q.daemon_running => (
+                format!("{}", q.waiting),
+                format!("daemon pid {} on {}, {}{}", q.pid, q.host, q.time, if q.arriving > 0 { format!(", {} still arriving", q.arriving) } else { String::new() }),
+            ),
+            Some(q) => ("?".into(), format!("no daemon running: the last one (pid {} on {}) stopped at {}", q.pid, q.host, q.time)),
+            None => ("?".into(), "no daemon has written a queue state here".into()),
+        };
+        format!(
+            "waiting {waiting}, running {}{}, done {}, failed {} ({source})",
+            running.len(),
+            if running.is_empty() { String::new() } else { format!(" [{}]", running.join(", ")) },
+            self.done,
+            self.failed
+        )
+    }
+
+    /// The summary as text for a terminal (`swatch status`), at most `last` rows.
+    pub fn text(&self, last: usize) -> String {
+        let mut out = format!("station: {}\n", self.queue_line());
+        let shown = self.rows.len().min(last);
+        out.push_str(&format!("captures, newest first ({shown} of {}):\n", self.rows.len()));
+        let width = self.rows.iter().take(shown).map(|r| r.capture.chars().count()).max().unwrap_or(7).max(7);
+        out.push_str(&format!(
+            "  {:<width$}  {:<7}  {:<20}  {:>8}  {:<22}  {:>7}  {:>7}  warnings\n",
+            "capture", "state", "time", "took", "rho_d", "rho_s", "m"
+        ));
+        for r in &self.rows[..shown] {
+            let took = r.ms.map(super::duration_ms).unwrap_or_default();
+            let values = match &r.material {
+                Some(Ok(m)) => format!(
+                    "{:<22}  {:>7.4}  {:>7.4}  {}",
+                    format!("[{:.3}, {:.3}, {:.3}]", m.diffuse_albedo[0], m.diffuse_albedo[1], m.diffuse_albedo[2]),
+                    m.specular_albedo,
+                    m.roughness,
+                    m.warnings.len()
+                ),
+                Some(Err(e)) => format!("material.json unreadable: {e}"),
+                None => String::new(),
+            };
+            let line = format!("  {:<width$}  {:<7}  {:<20}  {:>8}  {values}", r.capture, r.state.word(), r.time, took);
+            out.push_str(line.trim_end());
+            out.push('\n');
+            if let Some(f) = &r.failure {
+                out.push_str(&format!("      failed at {}: {}\n      what to do: {}\n", f.stage, f.message, f.advice));
+            }
+        }
+        out
+    }
+}
+
+fn row(outbox: &Path, e: &Entry) -> Row {
+    let dir = outbox.join(&e.capture);
+    let state = match e.state.as_str() {
+        "done" => RowState::Done,
+        "failed" => RowState::Failed,
+        _ => RowState::Running,
+    };
+    let material_path = dir.join("material.json");
+    let material = (state != RowState::Failed && material_path.is_file())
+        .then(|| MaterialValues::read(&material_path).map_err(|err| err.to_string()))
+        .or_else(|| (state == RowState::Done).then(|| Err(format!("{}: the package is gone", material_path.display()))));
+    let failure = (state == RowState::Failed).then(|| {
+        let from_file = read_json(&dir.join("error.json")).ok().and_then(|v| {
+            Some(Failure::new(v.get("stage")?.as_str()?, v.get("message")?.as_str()?))
+        });
+        from_file.unwrap_or_else(|| {
+            // error.json gone or unreadable: the journal's message is "stage: message".
+            let m = e.message.clone().unwrap_or_else(|| "no message journalled".into());
+            match m.split_once(": ") {
+                Some((stage, rest)) if !stage.contains(' ') => Failure::new(stage, rest),
+                _ => Failure::new("unknown", &m),
+            }
+        })
+    });
+    Row {
+        capture: e.capture.clone(),
+        version: e.version.clone(),
+        state,
+        time: e.time.clone(),
+        unix_ms: e.unix_ms,
+        ms: e.ms,
+        has_preview: state != RowState::Failed && dir.join("preview.png").is_file(),
+        has_report: state != RowState::Failed && dir.join(super::package::REPORT_FILE).is_file(),
+        material,
+        failure,
+    }
+}
