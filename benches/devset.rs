@@ -151,18 +151,21 @@ fn main() {
     let mut results: Vec<Vec<(Brdf, Brdf, Half, f64)>> = vec![Vec::new(); args.settings.len()];
     // Per setting: (half, truth inside the 90 % intervals, profile rise needed to reach the true m).
     let mut coverage: Vec<Vec<(Half, bool, f32)>> = vec![Vec::new(); args.settings.len()];
+    // On a terminal, a bar over the captures x settings (stderr; the table goes to stdout).
+    let chosen = |name: &str| {
+        args.filter.as_ref().is_none_or(|f| f.split(',').any(|p| name.contains(p))) && !(args.tuned_only && devset::half_of(name) == Half::HeldOut)
+    };
+    let dir_name = |dir: &PathBuf| dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let pb = swatch::progress::bar((dirs.iter().filter(|d| chosen(&dir_name(d))).count() * args.settings.len()) as u64, "dev captures");
     for dir in &dirs {
-        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        if args.filter.as_ref().is_some_and(|f| !f.split(',').any(|p| name.contains(p))) {
-            continue;
-        }
-        if args.tuned_only && devset::half_of(&name) == Half::HeldOut {
+        let name = dir_name(dir);
+        if !chosen(&name) {
             continue;
         }
         let mut cap = match devset::load(dir) {
             Ok(c) => c,
             Err(e) => {
-                println!("{name}: cannot read: {e}");
+                pb.suspend(|| println!("{name}: cannot read: {e}"));
                 continue;
             }
         };
@@ -174,6 +177,7 @@ fn main() {
         let t = cap.truth;
         let integ = Integrator::new(&cap.probe);
         for (si, &(method, speed)) in args.settings.iter().enumerate() {
+            pb.set_message(format!("{name} {}", label(method, speed)));
             let s = settings_for(method, speed, &args.overrides);
             let t0 = Instant::now();
             let r = estimate(&cap.photo, &cap.mask, None, &integ, &s, &cap.dir);
@@ -185,14 +189,14 @@ fn main() {
                     b.diffuse_albedo = b.diffuse_albedo.map(|x| x / args.scale);
                     b.specular_albedo /= args.scale;
                     if args.per_capture {
-                        println!(
+                        pb.suspend(|| println!(
                             "{name:<34} {:<16} {ms:>7.0} ms  rho_d [{:.3} {:.3} {:.3}] ({:.3} {:.3} {:.3})  rho_s {:.4} ({:.4})  m {:.4} ({:.4}) {:+.0}%",
                             label(method, speed),
                             b.diffuse_albedo[0], b.diffuse_albedo[1], b.diffuse_albedo[2],
                             t.diffuse_albedo[0], t.diffuse_albedo[1], t.diffuse_albedo[2],
                             b.specular_albedo, t.specular_albedo, b.roughness, t.roughness,
                             100.0 * (b.roughness / t.roughness - 1.0),
-                        );
+                        ));
                     }
                     if let Ok(path) = std::env::var("DEVSET_DUMP") {
                         use std::io::Write;
@@ -210,7 +214,7 @@ fn main() {
                             && u.roughness.contains(t.roughness);
                         let rise = profile_rise_at(&est.fits, t.roughness);
                         if args.per_capture {
-                            println!("    {u}; truth inside: {inside}; profile rise at the true m {rise:.3}");
+                            pb.suspend(|| println!("    {u}; truth inside: {inside}; profile rise at the true m {rise:.3}"));
                         }
                         coverage[si].push((cap.half, inside, rise));
                     }
@@ -219,10 +223,12 @@ fn main() {
                     }
                     results[si].push((b, t, cap.half, ms));
                 }
-                Err(e) => println!("{name:<34} {:<16} failed: {e}", label(method, speed)),
+                Err(e) => pb.suspend(|| println!("{name:<34} {:<16} failed: {e}", label(method, speed))),
             }
+            pb.inc(1);
         }
     }
+    pb.finish_and_clear();
     let mut points: Vec<PlotPoint> = Vec::new();
     println!("\n## Dev captures (independent path tracer), scale {}", args.scale);
     println!("{:<16} {:<9} {:>8}  summary", "setting", "half", "mean ms");

@@ -137,18 +137,22 @@ fn main() {
     let mut table3_sum = vec![(0f64, 0f64, 0f64, 0f64, 0usize); settings.len()];
     let mut devset_sum = vec![(0f64, 0f64, 0f64, 0f64, 0usize); settings.len()];
     let mut paper_sum = (0f64, 0f64, 0f64, 0usize);
+    // On a terminal, a bar over the scenes x settings (stderr; the tables go to stdout).
+    let chosen = scenes.iter().filter(|s| filter.as_ref().is_none_or(|f| s.name.contains(f.as_str()))).count();
+    let pb = swatch::progress::bar((chosen * settings.len()) as u64, "scenes");
     for scene in &scenes {
         if filter.as_ref().is_some_and(|f| !scene.name.contains(f.as_str())) {
             continue;
         }
         let t = &scene.truth;
-        println!(
+        pb.suspend(|| println!(
             "\n## {}  truth rho_d [{:.3} {:.3} {:.3}] rho_s {:.3} m {:.3}",
             scene.name, t.diffuse_albedo[0], t.diffuse_albedo[1], t.diffuse_albedo[2], t.specular_albedo, t.roughness
-        );
-        println!("{:<18} {:>8}  |d rho_d| r g b        | |d rho_s| | |d m|   estimate", "setting", "ms");
+        ));
+        pb.suspend(|| println!("{:<18} {:>8}  |d rho_d| r g b        | |d rho_s| | |d m|   estimate", "setting", "ms"));
         let integ = Integrator::new(&scene.probe);
         for (si, &(method, speed)) in settings.iter().enumerate() {
+            pb.set_message(format!("{} {method:?}/{speed:?}", scene.name));
             let s = EstimatorSettings::preset(method, speed);
             let t0 = Instant::now();
             let r = estimate(&scene.photo, &scene.mask, None, &integ, &s, Path::new(&scene.name));
@@ -157,7 +161,7 @@ fn main() {
                 Ok(est) => {
                     let e = errors(&est.brdf, t);
                     let b = &est.brdf;
-                    println!(
+                    pb.suspend(|| println!(
                         "{:<18} {:>8.0}  {}   [{:.3} {:.3} {:.3}] {:.4} {:.4}",
                         format!("{method:?}/{speed:?}").to_lowercase(),
                         ms,
@@ -167,7 +171,7 @@ fn main() {
                         b.diffuse_albedo[2],
                         b.specular_albedo,
                         b.roughness
-                    );
+                    ));
                     let bucket = if scene.name.starts_with("table3") {
                         Some(&mut table3_sum[si])
                     } else if scene.name.starts_with("dev_") {
@@ -183,12 +187,13 @@ fn main() {
                         a.4 += 1;
                     }
                 }
-                Err(err) => println!("{:<18} failed: {err}", format!("{method:?}/{speed:?}")),
+                Err(err) => pb.suspend(|| println!("{:<18} failed: {err}", format!("{method:?}/{speed:?}"))),
             }
+            pb.inc(1);
         }
         if let Some(p) = &scene.paper {
             let e = errors(p, t);
-            println!("{:<18} {:>8}  {}", "paper Table 3", "-", fmt_err(&e));
+            pb.suspend(|| println!("{:<18} {:>8}  {}", "paper Table 3", "-", fmt_err(&e)));
             if !scene.name.starts_with("table3") {
                 continue;
             }
@@ -198,6 +203,7 @@ fn main() {
             paper_sum.3 += 1;
         }
     }
+    pb.finish_and_clear();
     let summary = |title: &str, sums: &[(f64, f64, f64, f64, usize)]| {
         if sums.iter().all(|a| a.4 == 0) {
             return;

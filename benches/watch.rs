@@ -1,5 +1,7 @@
 //! A burst of 50 captures through `swatch watch --once`: wall time and the daemon's peak
-//! resident memory (VmHWM, read from /proc while it runs).
+//! resident memory (VmHWM, read from /proc while it runs); then the time to rewrite
+//! outbox/index.html over those packages (the daemon does it after every job) and of
+//! `swatch status`.
 //!
 //!     cargo bench --bench watch
 //!
@@ -52,4 +54,27 @@ fn main() {
         peak as f64 / 1024.0
     );
     assert!(status.success() && packages == n, "not every capture became a package");
+
+    // What the daemon pays after every job for the operator's pages: index.html + queue.json
+    // over this outbox (journal and every material.json read), and `swatch status`.
+    let outbox = root.join("outbox");
+    let mut refresh_ms: Vec<f64> = (0..10)
+        .map(|_| {
+            let t = Instant::now();
+            swatch::report::index::refresh(&outbox, swatch::report::QueueState::now(0, 0, Vec::new(), false)).expect("index refresh");
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    refresh_ms.sort_by(f64::total_cmp);
+    let t = Instant::now();
+    let st = Command::new(env!("CARGO_BIN_EXE_swatch")).arg("status").arg(&outbox).output().expect("swatch status");
+    let status_ms = t.elapsed().as_secs_f64() * 1e3;
+    let index_kib = std::fs::metadata(outbox.join("index.html")).map(|m| m.len() as f64 / 1024.0).unwrap_or(0.0);
+    println!(
+        "index.html over {packages} packages: refresh median {:.1} ms (min {:.1}, max {:.1}, 10 runs), {index_kib:.0} KiB; swatch status {status_ms:.0} ms (exit {:?})",
+        refresh_ms[5],
+        refresh_ms[0],
+        refresh_ms[9],
+        st.status.code()
+    );
 }

@@ -2,7 +2,7 @@
 # Installs what swatch needs on a fresh Debian machine (run as root or with sudo):
 # OpenCV 4.6 with contrib (the Rust bindings are generated against it, with clang),
 # openimageio-tools (oiiotool checks our EXRs), python3-opencv (reference in tests), piexif
-# and exiftool (EXIF written by other tools, in tests).
+# and exiftool (EXIF written by other tools, in tests), chromium (the HTML pages, in tests).
 set -euo pipefail
 need=()
 dpkg -s libopencv-dev >/dev/null 2>&1 || need+=(libopencv-dev)
@@ -17,6 +17,8 @@ dpkg -s python3-piexif >/dev/null 2>&1 || need+=(python3-piexif)
 dpkg -s libimage-exiftool-perl >/dev/null 2>&1 || need+=(libimage-exiftool-perl)
 # the benchmark's speed-against-error plot draws its text with DejaVu Sans
 dpkg -s fonts-dejavu-core >/dev/null 2>&1 || need+=(fonts-dejavu-core)
+# tests/report.rs loads outbox/index.html and report.html in headless Chromium
+dpkg -s chromium >/dev/null 2>&1 || need+=(chromium)
 if [ ${#need[@]} -gt 0 ]; then
   echo "installing: ${need[*]}"
   SUDO=""

@@ -331,3 +331,91 @@ fn row(outbox: &Path, e: &Entry) -> Row {
         failure,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn entry(capture: &str, version: &str, state: &str, unix_ms: u64) -> Entry {
+        let mut e = Entry::new(capture, version, state);
+        e.unix_ms = unix_ms;
+        e.time = format!("t{unix_ms}");
+        e
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("swatch-station-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn rows_are_the_latest_line_per_capture_newest_first() {
+        let outbox = scratch("rows");
+        std::fs::create_dir_all(outbox.join("a")).unwrap();
+        std::fs::write(
+            outbox.join("a/material.json"),
+            r#"{"brdf": {"model": "m", "diffuse_albedo": [0.5, 0.25, 0.125], "specular_albedo": 0.04, "roughness": 0.06},
+                "diagnostics": {"warnings": ["w <1>", "w2"]}}"#,
+        )
+        .unwrap();
+        std::fs::create_dir_all(outbox.join("b")).unwrap();
+        std::fs::write(outbox.join("b/error.json"), r#"{"stage": "merge", "message": "b/IMG_1.jpg: truncated"}"#).unwrap();
+        let mut done = entry("a", "v1", "done", 30);
+        done.ms = Some(1500.0);
+        let mut failed = entry("b", "v1", "failed", 20);
+        failed.message = Some("merge: b/IMG_1.jpg: truncated".into());
+        let entries = vec![
+            entry("a", "v0", "claimed", 1),
+            entry("a", "v0", "done", 2),
+            entry("b", "v1", "claimed", 10),
+            failed,
+            entry("a", "v1", "claimed", 25),
+            done,
+            entry("c", "v1", "claimed", 40),
+        ];
+        let s = StationSummary::from_entries(&outbox, &entries, None).unwrap();
+        let names: Vec<&str> = s.rows.iter().map(|r| r.capture.as_str()).collect();
+        assert_eq!(names, ["c", "a", "b"]);
+        assert_eq!((s.done, s.failed, s.claimed), (2, 1, 1));
+        assert_eq!(s.rows[0].state, RowState::Running);
+        let a = &s.rows[1];
+        assert_eq!((a.version.as_str(), a.ms), ("v1", Some(1500.0)));
+        let m = a.material.as_ref().unwrap().as_ref().unwrap();
+        assert_eq!((m.diffuse_albedo, m.specular_albedo, m.roughness, m.warnings.len()), ([0.5, 0.25, 0.125], 0.04, 0.06, 2));
+        let f = s.rows[2].failure.as_ref().unwrap();
+        assert_eq!((f.stage.as_str(), f.message.as_str()), ("merge", "b/IMG_1.jpg: truncated"));
+        assert_eq!(f.advice, advice("merge"));
+        // No daemon state: waiting unknown, running from the journal.
+        assert!(s.queue_line().starts_with("waiting ?, running 1 [c], done 2, failed 1"), "{}", s.queue_line());
+        let text = s.text(10);
+        assert!(text.contains("0.0400") && text.contains("0.0600") && text.contains("what to do: "), "{text}");
+        assert_eq!(s.text(1).lines().filter(|l| l.starts_with("  c ")).count(), 1);
+        assert!(!s.text(1).contains("  a "), "--last 1 shows one row");
+
+        // A running daemon's state wins; the page escapes the warning and links by name.
+        QueueState::now(3, 1, vec!["c".into()], true).write(&outbox).unwrap();
+        let s = StationSummary::from_entries(&outbox, &entries, None).unwrap();
+        assert!(s.queue_line().starts_with("waiting 3, running 1 [c], done 2, failed 1"), "{}", s.queue_line());
+        let html = crate::report::index::html(&s);
+        assert!(html.contains("<li>w &lt;1&gt;</li>") && !html.contains("w <1>"));
+        assert!(html.contains("data-key=\"waiting\">3<") && html.contains("data-key=\"roughness\">0.0600<"));
+        assert!(html.contains("href=\"b/error.json\"") && html.contains("1 capture folder(s) still arriving"));
+        let _ = std::fs::remove_dir_all(&outbox);
+    }
+
+    #[test]
+    fn a_broken_material_or_queue_file_is_named() {
+        let outbox = scratch("broken");
+        std::fs::create_dir_all(outbox.join("a")).unwrap();
+        std::fs::write(outbox.join("a/material.json"), r#"{"brdf": {"diffuse_albedo": [0.5, 0.5], "specular_albedo": 0.04, "roughness": 0.06}}"#).unwrap();
+        let s = StationSummary::from_entries(&outbox, &[entry("a", "v", "done", 1)], None).unwrap();
+        let err = s.rows[0].material.clone().unwrap().unwrap_err();
+        assert!(err.contains("material.json") && err.contains("brdf.diffuse_albedo.2"), "{err}");
+        std::fs::write(outbox.join(QUEUE_FILE), "{").unwrap();
+        let e = StationSummary::from_entries(&outbox, &[], None).unwrap_err().to_string();
+        assert!(e.contains(QUEUE_FILE), "{e}");
+        let _ = std::fs::remove_dir_all(&outbox);
+    }
+}
