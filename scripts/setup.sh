@@ -24,3 +24,32 @@ if [ ${#need[@]} -gt 0 ]; then
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}"
 fi
+# The exports' real consumers (tests/export.rs; each test skips when its tool is missing):
+# Blender (headless Cycles render of material.gltf), and under /opt/swatch-tools (or
+# $SWATCH_TOOLS) the Khronos glTF-Validator (npm gltf-validator, with Debian's nodejs/npm) and
+# a Python venv with usd-core and MaterialX (PyPI).
+need=()
+dpkg -s blender >/dev/null 2>&1 || need+=(blender)
+command -v node >/dev/null 2>&1 || need+=(nodejs)
+command -v npm >/dev/null 2>&1 || need+=(npm)
+dpkg -s python3-venv >/dev/null 2>&1 || need+=(python3-venv)
+if [ ${#need[@]} -gt 0 ]; then
+  echo "installing: ${need[*]}"
+  SUDO=""
+  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}"
+fi
+TOOLS="${SWATCH_TOOLS:-/opt/swatch-tools}"
+SUDO=""
+[ "$(id -u)" -ne 0 ] && [ ! -w "$(dirname "$TOOLS")" ] && SUDO="sudo"
+$SUDO mkdir -p "$TOOLS"
+if [ ! -f "$TOOLS/node_modules/gltf-validator/package.json" ]; then
+  echo "installing: npm gltf-validator into $TOOLS"
+  $SUDO npm install --silent --no-audit --no-fund --prefix "$TOOLS" gltf-validator
+fi
+if ! "$TOOLS/venv/bin/python" -c "import pxr, MaterialX" >/dev/null 2>&1; then
+  echo "installing: usd-core and materialx into $TOOLS/venv"
+  [ -x "$TOOLS/venv/bin/python" ] || $SUDO /usr/bin/python3 -m venv "$TOOLS/venv"
+  $SUDO "$TOOLS/venv/bin/pip" install --quiet usd-core materialx
+fi

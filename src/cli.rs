@@ -6,7 +6,9 @@ use crate::capture::{merged_files, CaptureSpec, ProbeKind, Roi};
 use crate::error::{Error, Result};
 use crate::estimate::{self, EstimatorSettings, Frontal, Method, Speed};
 use crate::hdr::{self, align::AlignSettings, MergeMode, MergeSettings, Response};
+use crate::export::{self, ExportedMaterial};
 use crate::io;
+use crate::material::Material;
 use crate::package::{self, MaterialJson, WhiteBalance};
 use crate::probe::{load_probe, ProbeLayout};
 use crate::process::{self, ProcessSettings};
@@ -283,10 +285,14 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
     let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
     est.timings_ms.insert("preview".into(), t.elapsed().as_secs_f64() * 1e3);
     let wb = WhiteBalance { source: "none", gains: [1.0; 3] };
-    let json = MaterialJson::new(&inputs.name, &est, &settings, wb, &probe_warnings);
+    let material = Material::from_estimate(&est);
+    let exports = ExportedMaterial::new(&material);
+    let mut json = MaterialJson::from_material(&inputs.name, &material, &est, &settings, wb, &probe_warnings);
+    json.exports = Some(exports.clone());
     package::write_package(&out, |dir| {
         package::write_json(dir, "material.json", &json)?;
-        package::write_renders(dir, &sphere, &photo, &mask)
+        package::write_renders(dir, &sphere, &photo, &mask)?;
+        export::write_all(dir, &exports, &inputs.name)
     })?;
     let b = &est.brdf;
     let nw = json.diagnostics.warnings.len();
@@ -352,7 +358,7 @@ fn run_process(a: ProcessArgs) -> Result<()> {
 }
 
 fn run_render(a: RenderArgs) -> Result<()> {
-    let brdf = package::read_brdf(&a.material)?;
+    let material = Material::read(&a.material)?;
     let shape = Shape::named(&a.shape)
         .ok_or_else(|| Error::Usage(format!("unknown shape {:?}: use sphere, ellipsoid or box", a.shape)))?;
     if a.size == 0 || a.size > 8192 {
@@ -362,13 +368,13 @@ fn run_render(a: RenderArgs) -> Result<()> {
     for w in &warnings {
         eprintln!("warning: {w}");
     }
-    let integrator = Integrator::new(&probe);
-    let (img, mask) = render_shape(&integrator, &brdf, &shape, a.size);
+    let integrator = Integrator::with_lobe(&probe, material.lobe);
+    let (img, mask) = render_shape(&integrator, &material.brdf, &shape, a.size);
     io::write_exr(&a.out, &img)?;
     if let Some(m) = &a.mask {
         io::write_mask_png(m, &mask)?;
     }
-    println!("rendered {} {}x{} -> {}", a.shape, a.size, a.size, a.out.display());
+    println!("rendered {} {}x{} ({}) -> {}", a.shape, a.size, a.size, material.lobe.model_name(), a.out.display());
     Ok(())
 }
 

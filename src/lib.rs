@@ -27,6 +27,8 @@ pub mod mesostructure;
 pub mod synth;
 pub mod estimate;
 pub mod devset;
+pub mod material;
+pub mod export;
 pub mod package;
 pub mod process;
 pub mod watch;

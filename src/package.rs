@@ -2,9 +2,10 @@
 //! "swatch.material/1"), `sphere.exr` and `preview.png`, written into a staging folder that is
 //! renamed into place only when complete, so a package appears whole or not at all.
 
-use crate::brdf::Brdf;
 use crate::error::{Error, Result};
 use crate::estimate::{Estimate, EstimatorSettings};
+use crate::export::ExportedMaterial;
+use crate::material::{BrdfRecord, Material};
 use crate::image::{luminance, Mask, RgbImage};
 use crate::io;
 use serde::Serialize;
@@ -21,15 +22,15 @@ pub struct MaterialJson<'a> {
     pub schema: &'static str,
     /// Capture name.
     pub capture: String,
-    /// The estimate.
-    pub brdf: BrdfJson,
+    /// The estimate (capture-format.md's `brdf` block).
+    pub brdf: BrdfRecord,
     /// White balance applied before estimation.
     pub white_balance: WhiteBalance,
     /// Loss curve, warnings and the estimator's state.
     pub diagnostics: Diagnostics<'a>,
     /// 90 % intervals of the brdf's parameters (absent for the paper method).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub uncertainty: Option<&'a crate::estimate::uncertainty::Uncertainty>,
+    pub uncertainty: Option<crate::estimate::uncertainty::Uncertainty>,
     /// Shadowing and interreflection: whether the fit forgave them, the evidence and the
     /// threshold (absent for the paper method).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -38,22 +39,11 @@ pub struct MaterialJson<'a> {
     pub timings_ms: BTreeMap<String, f64>,
     /// Every setting the estimator ran with (the paper's open choices included).
     pub estimator: &'a EstimatorSettings,
+    /// The glTF / USD / MaterialX exports: the BRDF they carry, its GGX fit, ior and maps.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub exports: Option<ExportedMaterial>,
     /// Which program wrote this.
     pub software: Software,
-}
-
-/// `brdf` of material.json.
-#[derive(Debug, Serialize)]
-pub struct BrdfJson {
-    /// The lobe's model name ([`crate::brdf::Lobe::model_name`]): "cook-torrance-beckmann-schlick"
-    /// for the conventions.md model.
-    pub model: &'static str,
-    /// rho_d, linear RGB.
-    pub diffuse_albedo: [f32; 3],
-    /// rho_s (Schlick F0).
-    pub specular_albedo: f32,
-    /// Roughness m of the lobe (Beckmann RMS slope).
-    pub roughness: f32,
 }
 
 /// `white_balance` of material.json.
@@ -112,19 +102,26 @@ pub fn preview_size(mask: &Mask, max: usize) -> usize {
 }
 
 impl<'a> MaterialJson<'a> {
-    /// Assembles material.json from an estimate.
+    /// Assembles material.json from an estimate (its material without maps or exports).
     pub fn new(capture: &str, est: &'a Estimate, settings: &'a EstimatorSettings, wb: WhiteBalance, extra_warnings: &[String]) -> Self {
+        Self::from_material(capture, &Material::from_estimate(est), est, settings, wb, extra_warnings)
+    }
+
+    /// Assembles material.json from `material` (brdf, uncertainty) and the estimate's diagnostics.
+    pub fn from_material(
+        capture: &str,
+        material: &Material,
+        est: &'a Estimate,
+        settings: &'a EstimatorSettings,
+        wb: WhiteBalance,
+        extra_warnings: &[String],
+    ) -> Self {
         let mut warnings = extra_warnings.to_vec();
         warnings.extend(est.warnings.iter().cloned());
         Self {
             schema: SCHEMA,
             capture: capture.to_string(),
-            brdf: BrdfJson {
-                model: est.lobe.model_name(),
-                diffuse_albedo: est.brdf.diffuse_albedo,
-                specular_albedo: est.brdf.specular_albedo,
-                roughness: est.brdf.roughness,
-            },
+            brdf: material.brdf_record(),
             white_balance: wb,
             diagnostics: Diagnostics {
                 profile_loss: &est.profile_loss,
@@ -136,31 +133,14 @@ impl<'a> MaterialJson<'a> {
                 noise_sqrt: est.noise_sqrt,
                 photo_pixels: est.photo_pixels,
             },
-            uncertainty: est.uncertainty.as_ref(),
+            uncertainty: material.uncertainty.clone(),
             model_terms: est.model_terms,
             timings_ms: est.timings_ms.clone(),
             estimator: settings,
+            exports: None,
             software: Software::this(),
         }
     }
-}
-
-/// Reads the `brdf` block of a material.json.
-pub fn read_brdf(path: &Path) -> Result<Brdf> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, "reading the material", e))?;
-    let v: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| Error::invalid(path, format!("not valid JSON: {e}")))?;
-    let b = v.get("brdf").ok_or_else(|| Error::invalid(path, "no \"brdf\" object"))?;
-    let brdf: Brdf = serde_json::from_value(b.clone())
-        .map_err(|e| Error::invalid(path, format!("\"brdf\" needs diffuse_albedo, specular_albedo, roughness: {e}")))?;
-    let ok = brdf.diffuse_albedo.iter().all(|x| (0.0..=1.0).contains(x))
-        && (0.0..=1.0).contains(&brdf.specular_albedo)
-        && brdf.roughness.is_finite()
-        && brdf.roughness > 0.0;
-    if !ok {
-        return Err(Error::invalid(path, "albedos must lie in [0, 1] and roughness must be positive"));
-    }
-    Ok(brdf)
 }
 
 /// Exposure that maps the 99th-percentile luminance inside `mask` to 0.8 (preview tone mapping

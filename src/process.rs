@@ -27,7 +27,9 @@ use crate::error::{Error, Result};
 use crate::estimate::{self, prepare, EstimatorSettings, Frontal};
 use crate::hdr::{self, align::AlignSettings, brackets::BitDepth, MergeSettings, Response};
 use crate::image::{Mask, RgbImage};
+use crate::export::{self, ExportedMaterial};
 use crate::io;
+use crate::material::{Material, MesostructureMaps};
 use crate::mesostructure::{self, Mesostructure, SynthesisSettings};
 use crate::package::{self, MaterialJson, WhiteBalance};
 use crate::probe::{probe_from_image, ProbeLayout};
@@ -427,7 +429,12 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
     timings.insert("preview".to_string(), ms_since(t));
     let t = Instant::now();
-    let mut material = MaterialJson::new(name, &est, &settings.estimator, white_balance.clone(), &warnings);
+    let mut record = Material::from_estimate(&est);
+    record.maps = meso.as_ref().map(|(m, micro)| MesostructureMaps::in_package(m.large.size, micro.unwrap_or(est.brdf)));
+    let exports = ExportedMaterial::new(&record);
+    timings.insert("exports_fit".to_string(), ms_since(t));
+    let mut material = MaterialJson::from_material(name, &record, &est, &settings.estimator, white_balance.clone(), &warnings);
+    material.exports = Some(exports.clone());
     let all_warnings = material.diagnostics.warnings.clone();
     timings.insert("total".to_string(), ms_since(t_all));
     material.timings_ms = timings.clone();
@@ -441,6 +448,7 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
                 "exemplar": exemplar_source,
                 "probe": probe_source,
                 "exemplar_hdr": {"crop_px": [crop.0, crop.1, crop.2, crop.3], "scale": prepared.scale * shrink},
+                "probe_hdr": {"yaw_deg": probe.yaw.to_degrees()},
             }),
         );
         map.insert("estimate_steps_ms".into(), serde_json::to_value(&est.timings_ms).unwrap_or(Value::Null));
@@ -451,10 +459,10 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
         package::write_renders(dir, &sphere, &prepared.image, &prepared.mask)?;
         io::write_exr(&dir.join("exemplar_hdr.exr"), &prepared.image)?;
         io::write_exr(&dir.join("probe_hdr.exr"), &probe.image)?;
-        match &meso {
-            Some((m, micro)) => mesostructure::write_mesostructure(dir, m, micro.as_ref().unwrap_or(&est.brdf), &integrator),
-            None => Ok(()),
+        if let Some((m, micro)) = &meso {
+            mesostructure::write_mesostructure(dir, m, micro.as_ref().unwrap_or(&est.brdf), &integrator)?;
         }
+        export::write_all(dir, &exports, name)
     })
     .stage("write")?;
     timings.insert("write".to_string(), ms_since(t));

@@ -6,6 +6,7 @@ mod chart;
 mod cli;
 mod cv;
 mod estimate;
+mod export;
 mod exif;
 mod hdr;
 mod io;

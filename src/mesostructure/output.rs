@@ -30,6 +30,11 @@ use crate::image::{Mask, RgbImage};
 use crate::io::{write_exr, write_png_srgb};
 use crate::render::Integrator;
 
+/// Stem of the tileable texture's normal map files (`normal.exr`, `normal.png`).
+pub const NORMAL_STEM: &str = "normal";
+/// Stem of the tileable texture's specular occlusion file (`specular_occlusion.exr`).
+pub const SPECULAR_OCCLUSION_STEM: &str = "specular_occlusion";
+
 /// Diameter of the preview sphere's image, pixels.
 pub const PREVIEW_SIZE: usize = 384;
 
@@ -122,7 +127,7 @@ pub fn write_mesostructure(dir: &Path, m: &Mesostructure, brdf: &Brdf, integrato
         return Err(Error::invalid(dir, "the mesostructure output folder does not exist"));
     }
     let t = &m.large;
-    write_maps(dir, "normal", "specular_occlusion", t.size, t.size, &t.normals, &t.occlusion)?;
+    write_maps(dir, NORMAL_STEM, SPECULAR_OCCLUSION_STEM, t.size, t.size, &t.normals, &t.occlusion)?;
     write_maps(dir, "master_normal", "master_specular_occlusion", m.tile_width, m.tile_height, &m.tile_normals, &m.tile_occlusion)?;
     let (sphere, mask) = render_textured_sphere(integrator, brdf, t, PREVIEW_SIZE);
     let exposure = crate::package::preview_exposure(&sphere, &mask);
