@@ -282,11 +282,12 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
     est.timings_ms.insert("read".into(), read_ms);
     let t = std::time::Instant::now();
     let size = package::preview_size(&mask, package::PREVIEW_MAX_PX);
-    let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
+    let (sphere, sphere_mask) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
     est.timings_ms.insert("preview".into(), t.elapsed().as_secs_f64() * 1e3);
     let wb = WhiteBalance { source: "none", gains: [1.0; 3] };
     let material = Material::from_estimate(&est);
-    let exports = ExportedMaterial::new(&material);
+    let mut exports = ExportedMaterial::new(&material);
+    exports.measure_on_sphere(&probe, &sphere, &sphere_mask);
     let mut json = MaterialJson::from_material(&inputs.name, &material, &est, &settings, wb, &probe_warnings);
     json.exports = Some(exports.clone());
     package::write_package(&out, |dir| {

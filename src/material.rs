@@ -156,6 +156,11 @@ pub struct GgxFit {
     pub relative_rms_error_alpha_equals_m: f32,
     /// What was minimised.
     pub objective: &'static str,
+    /// Relative RMS difference, over the sphere's pixels, of swatch's render of the fitted GGX
+    /// lobe from `sphere.exr` (the source lobe), both under the capture's probe: what the
+    /// conversion changes in the picture (absent until measured).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sphere_relative_rms: Option<f32>,
 }
 
 /// Quadrature of the specular lobe's L2 distance, in the half-vector parametrisation: for each
@@ -250,6 +255,7 @@ pub fn fit_ggx(source: Lobe, m: f32, rho_s: f32) -> GgxFit {
             relative_rms_error: 0.0,
             relative_rms_error_alpha_equals_m: 0.0,
             objective: "identity (the source lobe is GGX)",
+            sphere_relative_rms: None,
         };
     }
     let q = LobeQuadrature::new(m, rho_s.clamp(0.0, 1.0));
@@ -284,6 +290,7 @@ pub fn fit_ggx(source: Lobe, m: f32, rho_s: f32) -> GgxFit {
         relative_rms_error: err(alpha).sqrt() as f32,
         relative_rms_error_alpha_equals_m: err(m).sqrt() as f32,
         objective,
+        sphere_relative_rms: None,
     }
 }
 

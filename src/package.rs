@@ -39,11 +39,87 @@ pub struct MaterialJson<'a> {
     pub timings_ms: BTreeMap<String, f64>,
     /// Every setting the estimator ran with (the paper's open choices included).
     pub estimator: &'a EstimatorSettings,
+    /// `swatch process`'s additions (absent for `swatch estimate`).
+    #[serde(flatten)]
+    pub process: Option<ProcessRecord<'a>>,
     /// The glTF / USD / MaterialX exports: the BRDF they carry, its GGX fit, ior and maps.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub exports: Option<ExportedMaterial>,
     /// Which program wrote this.
     pub software: Software,
+}
+
+/// What `swatch process` adds to material.json: the chart, where the images came from, the
+/// estimator's own step times and the mesostructure block.
+#[derive(Debug, Serialize)]
+pub struct ProcessRecord<'a> {
+    /// The chart as read (null when none was accepted).
+    pub chart: Option<&'a crate::chart::ChartReading>,
+    /// Every chart candidate, accepted or not.
+    pub chart_candidates: &'a [crate::chart::Candidate],
+    /// The inputs and the images the estimate used.
+    pub inputs: InputsRecord,
+    /// Milliseconds per estimator step.
+    pub estimate_steps_ms: BTreeMap<String, f64>,
+    /// What was synthesised and how well, or why not (mesostructure section of the README).
+    pub mesostructure: serde_json::Value,
+}
+
+/// `inputs` of material.json.
+#[derive(Clone, Debug, Serialize)]
+pub struct InputsRecord {
+    /// Where the exemplar came from.
+    pub exemplar: ViewSource,
+    /// Where the probe came from.
+    pub probe: ViewSource,
+    /// How `exemplar_hdr.exr` relates to the photo.
+    pub exemplar_hdr: ExemplarHdr,
+    /// How `probe_hdr.exr` is oriented.
+    pub probe_hdr: ProbeHdr,
+}
+
+/// One view (exemplar or probe): merged from brackets, or read from a merged file.
+#[derive(Clone, Debug, Serialize)]
+#[serde(untagged)]
+pub enum ViewSource {
+    /// Bracketed exposures merged by swatch.
+    Brackets {
+        /// The bracket folder.
+        brackets: String,
+        /// Number of brackets.
+        count: usize,
+        /// Relative exposure of each bracket (t ISO / 100 / N^2, seconds).
+        relative_exposures_s: Vec<f64>,
+        /// Alignment shift of each bracket, pixels.
+        aligned_offsets_px: Vec<(i32, i32)>,
+        /// The merge mode.
+        merge_mode: crate::hdr::MergeMode,
+        /// Where the camera response came from (none for 16-bit brackets).
+        response: Option<String>,
+        /// Pixels clipped in every bracket.
+        clipped_pixels: usize,
+    },
+    /// An already merged HDR file.
+    File {
+        /// Its path.
+        file: String,
+    },
+}
+
+/// `inputs.exemplar_hdr`: the crop of the photo and the scale of exemplar_hdr.exr.
+#[derive(Clone, Debug, Serialize)]
+pub struct ExemplarHdr {
+    /// `[x, y, w, h]` of the crop in photo pixels.
+    pub crop_px: [usize; 4],
+    /// Photo pixels per exemplar_hdr.exr pixel.
+    pub scale: usize,
+}
+
+/// `inputs.probe_hdr`: the panorama's yaw (conventions.md `yaw_deg`), degrees.
+#[derive(Clone, Debug, Serialize)]
+pub struct ProbeHdr {
+    /// Panorama longitude of the camera's viewing direction, degrees.
+    pub yaw_deg: f32,
 }
 
 /// `white_balance` of material.json.
@@ -137,6 +213,7 @@ impl<'a> MaterialJson<'a> {
             model_terms: est.model_terms,
             timings_ms: est.timings_ms.clone(),
             estimator: settings,
+            process: None,
             exports: None,
             software: Software::this(),
         }

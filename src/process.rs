@@ -31,7 +31,7 @@ use crate::export::{self, ExportedMaterial};
 use crate::io;
 use crate::material::{Material, MesostructureMaps};
 use crate::mesostructure::{self, Mesostructure, SynthesisSettings};
-use crate::package::{self, MaterialJson, WhiteBalance};
+use crate::package::{self, ExemplarHdr, InputsRecord, MaterialJson, ProbeHdr, ProcessRecord, ViewSource, WhiteBalance};
 use crate::probe::{probe_from_image, ProbeLayout};
 use crate::render::shapes::{render_shape, Shape};
 use crate::render::Integrator;
@@ -180,7 +180,7 @@ struct View {
     /// Pixels clipped in every bracket (none for a merged file).
     clipped: Option<Mask>,
     /// Where it came from, for material.json.
-    source: Value,
+    source: ViewSource,
     warnings: Vec<String>,
 }
 
@@ -241,20 +241,20 @@ fn merge_view(
     time("merge", t);
     let mut warnings: Vec<String> = set.warnings().to_vec();
     warnings.extend(merged.warnings.iter().cloned());
-    let source = json!({
-        "brackets": dir.display().to_string(),
-        "count": set.brackets().len(),
-        "relative_exposures_s": set.relative_exposures(),
-        "aligned_offsets_px": offsets,
-        "merge_mode": settings.merge.mode,
-        "response": used.map(|r| r.source().to_string()),
-        "clipped_pixels": merged.clipped_pixels,
-    });
+    let source = ViewSource::Brackets {
+        brackets: dir.display().to_string(),
+        count: set.brackets().len(),
+        relative_exposures_s: set.relative_exposures(),
+        aligned_offsets_px: offsets,
+        merge_mode: settings.merge.mode,
+        response: used.map(|r| r.source().to_string()),
+        clipped_pixels: merged.clipped_pixels,
+    };
     Ok((View { image: merged.image, clipped: Some(merged.clipped), source, warnings }, recovered))
 }
 
 fn read_merged(path: &Path) -> Result<View> {
-    Ok(View { image: io::read_radiance(path)?, clipped: None, source: json!({"file": path.display().to_string()}), warnings: Vec::new() })
+    Ok(View { image: io::read_radiance(path)?, clipped: None, source: ViewSource::File { file: path.display().to_string() }, warnings: Vec::new() })
 }
 
 /// The region of interest at the exemplar's size (`photo` names the exemplar in errors).
@@ -426,36 +426,36 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     // 8. Write the package.
     let t = Instant::now();
     let size = package::preview_size(&prepared.mask, package::PREVIEW_MAX_PX);
-    let (sphere, _) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
+    let (sphere, sphere_mask) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
     timings.insert("preview".to_string(), ms_since(t));
     let t = Instant::now();
     let mut record = Material::from_estimate(&est);
     record.maps = meso.as_ref().map(|(m, micro)| MesostructureMaps::in_package(m.large.size, micro.unwrap_or(est.brdf)));
-    let exports = ExportedMaterial::new(&record);
+    let mut exports = ExportedMaterial::new(&record);
+    if record.maps.is_none() {
+        // sphere.exr is the apparent BRDF without maps: only then is it the exports' reference.
+        exports.measure_on_sphere(&probe, &sphere, &sphere_mask);
+    }
     timings.insert("exports_fit".to_string(), ms_since(t));
     let mut material = MaterialJson::from_material(name, &record, &est, &settings.estimator, white_balance.clone(), &warnings);
     material.exports = Some(exports.clone());
     let all_warnings = material.diagnostics.warnings.clone();
     timings.insert("total".to_string(), ms_since(t_all));
     material.timings_ms = timings.clone();
-    let mut value = serde_json::to_value(&material).map_err(|e| Error::Usage(format!("serialising material.json: {e}"))).stage("write")?;
-    if let Value::Object(map) = &mut value {
-        map.insert("chart".into(), serde_json::to_value(&outcome.reading).unwrap_or(Value::Null));
-        map.insert("chart_candidates".into(), serde_json::to_value(&outcome.candidates).unwrap_or(Value::Null));
-        map.insert(
-            "inputs".into(),
-            json!({
-                "exemplar": exemplar_source,
-                "probe": probe_source,
-                "exemplar_hdr": {"crop_px": [crop.0, crop.1, crop.2, crop.3], "scale": prepared.scale * shrink},
-                "probe_hdr": {"yaw_deg": probe.yaw.to_degrees()},
-            }),
-        );
-        map.insert("estimate_steps_ms".into(), serde_json::to_value(&est.timings_ms).unwrap_or(Value::Null));
-        map.insert("mesostructure".into(), mesostructure_json(meso.as_ref(), &est.brdf));
-    }
+    material.process = Some(ProcessRecord {
+        chart: outcome.reading.as_ref(),
+        chart_candidates: &outcome.candidates,
+        inputs: InputsRecord {
+            exemplar: exemplar_source,
+            probe: probe_source,
+            exemplar_hdr: ExemplarHdr { crop_px: [crop.0, crop.1, crop.2, crop.3], scale: prepared.scale * shrink },
+            probe_hdr: ProbeHdr { yaw_deg: probe.yaw.to_degrees() },
+        },
+        estimate_steps_ms: est.timings_ms.clone(),
+        mesostructure: mesostructure_json(meso.as_ref(), &est.brdf),
+    });
     package::write_package(dest, |dir| {
-        package::write_json(dir, "material.json", &value)?;
+        package::write_json(dir, "material.json", &material)?;
         package::write_renders(dir, &sphere, &prepared.image, &prepared.mask)?;
         io::write_exr(&dir.join("exemplar_hdr.exr"), &prepared.image)?;
         io::write_exr(&dir.join("probe_hdr.exr"), &probe.image)?;

@@ -319,10 +319,14 @@ fn sphere_relative_rms(a: &swatch::image::RgbImage, reference: &swatch::image::R
     (num / den).sqrt()
 }
 
-/// The bound on Blender's render against sphere.exr (README "Exports": measured 0.17 on the
-/// sample at 64 samples; the rest is GGX for Beckmann, Principled BSDF for Lambert + Schlick,
-/// and Monte Carlo noise).
-const BLENDER_RELATIVE_RMS_BOUND: f64 = 0.25;
+/// Cycles samples per pixel of the Blender check (about 15 s for the sample's 84 px sphere).
+const BLENDER_SAMPLES: u32 = 256;
+
+/// The bound on Blender's render against sphere.exr (README "Exports"): measured 0.071 on the
+/// sample at 256 samples (0.061 at 1024: GGX for Beckmann 0.046, Principled BSDF for Lambert +
+/// Schlick; noise 0.03 at 256); F0 twice too large measured 0.26, the probe turned 20 degrees
+/// 0.33, alpha 1.6x too large 0.12.
+const BLENDER_RELATIVE_RMS_BOUND: f64 = 0.10;
 
 #[test]
 fn blender_renders_the_gltf_like_sphere_exr() {
@@ -343,7 +347,7 @@ fn blender_renders_the_gltf_like_sphere_exr() {
         .arg(pkg.join("probe_hdr.exr"))
         .arg(yaw.to_string())
         .arg(sphere.width.to_string())
-        .arg("64")
+        .arg(BLENDER_SAMPLES.to_string())
         .arg(&out)
         .output()
         .expect("run blender");
@@ -358,11 +362,14 @@ fn blender_renders_the_gltf_like_sphere_exr() {
     let ggx = Brdf { roughness: f(&m["exports"]["ggx"]["alpha"]) as f32, ..b };
     let integ = swatch::render::Integrator::with_lobe(&probe, Lobe::Ggx);
     let (swatch_ggx, _) = swatch::render::shapes::render_shape(&integ, &ggx, &swatch::render::shapes::Shape::Sphere { radius: 1.0 }, sphere.width);
+    let conversion = sphere_relative_rms(&swatch_ggx, &sphere);
     eprintln!(
-        "relative RMS over the sphere: Blender vs sphere.exr {rms:.4}; swatch GGX (fit) vs sphere.exr {:.4}; Blender vs swatch GGX {:.4}",
-        sphere_relative_rms(&swatch_ggx, &sphere),
+        "relative RMS over the sphere: Blender vs sphere.exr {rms:.4}; swatch GGX (fit) vs sphere.exr {conversion:.4}; Blender vs swatch GGX {:.4}",
         sphere_relative_rms(&blender, &swatch_ggx)
     );
+    // material.json records the conversion's share (over every sphere pixel, so a little apart).
+    let recorded = f(&m["exports"]["ggx"]["sphere_relative_rms"]);
+    assert!((recorded - conversion).abs() < 0.02, "recorded {recorded}, measured {conversion}");
     assert!(rms < BLENDER_RELATIVE_RMS_BOUND, "Blender's render is {rms:.3} off sphere.exr (bound {BLENDER_RELATIVE_RMS_BOUND})");
 }
 

@@ -16,8 +16,12 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::brdf::Brdf;
+use crate::brdf::{Brdf, Lobe};
 use crate::error::{Error, Result};
+use crate::image::{Mask, RgbImage};
+use crate::probe::Probe;
+use crate::render::shapes::{render_shape, Shape};
+use crate::render::Integrator;
 use crate::material::{fit_ggx, ior_for_f0, GgxFit, Material};
 
 /// The sRGB-encoded 8-bit copy of `specular_occlusion.exr` the exports reference (glTF reads
@@ -76,6 +80,36 @@ impl ExportedMaterial {
         }
         Self { source, brdf, ggx, ior, specular_colour, maps, files }
     }
+}
+
+impl ExportedMaterial {
+    /// Measures [`GgxFit::sphere_relative_rms`]: renders the exported BRDF with the fitted GGX
+    /// alpha on the sphere of `reference` (the same view and size, [`Shape::Sphere`] of radius 1)
+    /// under `probe` and compares it with `reference` over the pixels of `mask`.
+    pub fn measure_on_sphere(&mut self, probe: &Probe, reference: &RgbImage, mask: &Mask) {
+        let ggx = Brdf { roughness: self.ggx.alpha, ..self.brdf };
+        let integrator = Integrator::with_lobe(probe, Lobe::Ggx);
+        let (img, _) = render_shape(&integrator, &ggx, &Shape::Sphere { radius: 1.0 }, reference.width);
+        self.ggx.sphere_relative_rms = relative_rms(&img, reference, mask);
+    }
+}
+
+/// Relative RMS difference of `a` from `reference` over the pixels of `mask` (all channels):
+/// `sqrt(sum (a - ref)^2 / sum ref^2)`; `None` when the sizes differ or the reference is black.
+pub fn relative_rms(a: &RgbImage, reference: &RgbImage, mask: &Mask) -> Option<f32> {
+    if (a.width, a.height) != (reference.width, reference.height) || (mask.width, mask.height) != (a.width, a.height) {
+        return None;
+    }
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for ((p, q), &inside) in a.pixels.iter().zip(&reference.pixels).zip(&mask.inside) {
+        if inside {
+            for k in 0..3 {
+                num += ((p[k] - q[k]) as f64).powi(2);
+                den += (q[k] as f64).powi(2);
+            }
+        }
+    }
+    (den > 0.0 && num.is_finite()).then(|| (num / den).sqrt() as f32)
 }
 
 /// A name usable as a USD prim, a MaterialX node and a glTF name: ASCII letters, digits and
