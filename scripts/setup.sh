@@ -17,18 +17,10 @@ dpkg -s python3-piexif >/dev/null 2>&1 || need+=(python3-piexif)
 dpkg -s libimage-exiftool-perl >/dev/null 2>&1 || need+=(libimage-exiftool-perl)
 # the benchmark's speed-against-error plot draws its text with DejaVu Sans
 dpkg -s fonts-dejavu-core >/dev/null 2>&1 || need+=(fonts-dejavu-core)
-if [ ${#need[@]} -gt 0 ]; then
-  echo "installing: ${need[*]}"
-  SUDO=""
-  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}"
-fi
 # The exports' real consumers (tests/export.rs; each test skips when its tool is missing):
 # Blender (headless Cycles render of material.gltf), and under /opt/swatch-tools (or
 # $SWATCH_TOOLS) the Khronos glTF-Validator (npm gltf-validator, with Debian's nodejs/npm) and
 # a Python venv with usd-core and MaterialX (PyPI).
-need=()
 dpkg -s blender >/dev/null 2>&1 || need+=(blender)
 command -v node >/dev/null 2>&1 || need+=(nodejs)
 command -v npm >/dev/null 2>&1 || need+=(npm)

@@ -272,7 +272,7 @@ fn capture_toml_mistakes_name_the_key_and_line() {
 fn render_writes_each_shape_and_rejects_unknown_ones() {
     let dir = scratch("cli_render");
     let mat = dir.join("m.json");
-    std::fs::write(&mat, r#"{"brdf": {"diffuse_albedo": [0.4, 0.2, 0.1], "specular_albedo": 0.04, "roughness": 0.1}}"#).unwrap();
+    std::fs::write(&mat, r#"{"brdf": {"model": "cook-torrance-beckmann-schlick", "diffuse_albedo": [0.4, 0.2, 0.1], "specular_albedo": 0.04, "roughness": 0.1}}"#).unwrap();
     let probe = sample().join("probe.exr");
     for shape in ["sphere", "ellipsoid", "box"] {
         let (img, m) = (dir.join(format!("{shape}.exr")), dir.join(format!("{shape}.png")));
@@ -288,7 +288,7 @@ fn render_writes_each_shape_and_rejects_unknown_ones() {
     }
     let o = swatch(&["render", "--material", mat.to_str().unwrap(), "--probe", probe.to_str().unwrap(), "--shape", "teapot", "--out", "x.exr"]);
     assert_fails(&o, &["teapot"]);
-    std::fs::write(&mat, r#"{"brdf": {"diffuse_albedo": [1.4, 0.2, 0.1], "specular_albedo": 0.04, "roughness": 0.1}}"#).unwrap();
+    std::fs::write(&mat, r#"{"brdf": {"model": "cook-torrance-beckmann-schlick", "diffuse_albedo": [1.4, 0.2, 0.1], "specular_albedo": 0.04, "roughness": 0.1}}"#).unwrap();
     let o = swatch(&["render", "--material", mat.to_str().unwrap(), "--probe", probe.to_str().unwrap(), "--out", "x.exr"]);
     assert_fails(&o, &["m.json", "[0, 1]"]);
 }

@@ -361,15 +361,17 @@ fn blender_renders_the_gltf_like_sphere_exr() {
     let b = Material::read(&pkg.join("material.json")).expect("material").brdf;
     let ggx = Brdf { roughness: f(&m["exports"]["ggx"]["alpha"]) as f32, ..b };
     let integ = swatch::render::Integrator::with_lobe(&probe, Lobe::Ggx);
-    let (swatch_ggx, _) = swatch::render::shapes::render_shape(&integ, &ggx, &swatch::render::shapes::Shape::Sphere { radius: 1.0 }, sphere.width);
+    let (swatch_ggx, sphere_mask) = swatch::render::shapes::render_shape(&integ, &ggx, &swatch::render::shapes::Shape::Sphere { radius: 1.0 }, sphere.width);
     let conversion = sphere_relative_rms(&swatch_ggx, &sphere);
     eprintln!(
         "relative RMS over the sphere: Blender vs sphere.exr {rms:.4}; swatch GGX (fit) vs sphere.exr {conversion:.4}; Blender vs swatch GGX {:.4}",
         sphere_relative_rms(&blender, &swatch_ggx)
     );
-    // material.json records the conversion's share (over every sphere pixel, so a little apart).
+    // material.json records the conversion's share over every sphere pixel, rim included.
     let recorded = f(&m["exports"]["ggx"]["sphere_relative_rms"]);
-    assert!((recorded - conversion).abs() < 0.02, "recorded {recorded}, measured {conversion}");
+    let whole = swatch::export::relative_rms(&swatch_ggx, &sphere, &sphere_mask).expect("comparable") as f64;
+    eprintln!("swatch GGX (fit) vs sphere.exr over every sphere pixel: {whole:.4} (material.json {recorded:.4})");
+    assert!((recorded - whole).abs() < 1e-4, "recorded {recorded}, measured {whole}");
     assert!(rms < BLENDER_RELATIVE_RMS_BOUND, "Blender's render is {rms:.3} off sphere.exr (bound {BLENDER_RELATIVE_RMS_BOUND})");
 }
 

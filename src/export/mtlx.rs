@@ -47,19 +47,19 @@ pub fn document(mat: &ExportedMaterial, name: &str) -> String {
     let _ = writeln!(s, "    <input name=\"surfaceshader\" type=\"surfaceshader\" nodename=\"{name}_surface\" />");
     let _ = writeln!(s, "  </surfacematerial>");
     if let Some(maps) = &mat.maps {
-        let _ = writeln!(s, "  <image name=\"normal_image\" type=\"vector3\">");
-        let _ = writeln!(s, "    <input name=\"file\" type=\"filename\" value=\"{}\" />", maps.normal_png);
-        let _ = writeln!(s, "    <input name=\"uaddressmode\" type=\"string\" value=\"periodic\" />");
-        let _ = writeln!(s, "    <input name=\"vaddressmode\" type=\"string\" value=\"periodic\" />");
-        let _ = writeln!(s, "  </image>");
+        let image = |s: &mut String, node: &str, t: &str, file: &str, colorspace: &str| {
+            let _ = writeln!(s, "  <image name=\"{node}\" type=\"{t}\">");
+            let _ = writeln!(s, "    <input name=\"file\" type=\"filename\" value=\"{file}\"{colorspace} />");
+            for axis in ["u", "v"] {
+                let _ = writeln!(s, "    <input name=\"{axis}addressmode\" type=\"string\" value=\"periodic\" />");
+            }
+            let _ = writeln!(s, "  </image>");
+        };
+        image(&mut s, "normal_image", "vector3", &maps.normal_png, "");
         let _ = writeln!(s, "  <normalmap name=\"normal_map\" type=\"vector3\">");
         let _ = writeln!(s, "    <input name=\"in\" type=\"vector3\" nodename=\"normal_image\" />");
         let _ = writeln!(s, "  </normalmap>");
-        let _ = writeln!(s, "  <image name=\"specular_occlusion_image\" type=\"color3\">");
-        let _ = writeln!(s, "    <input name=\"file\" type=\"filename\" value=\"{}\" colorspace=\"srgb_texture\" />", maps.specular_occlusion_png);
-        let _ = writeln!(s, "    <input name=\"uaddressmode\" type=\"string\" value=\"periodic\" />");
-        let _ = writeln!(s, "    <input name=\"vaddressmode\" type=\"string\" value=\"periodic\" />");
-        let _ = writeln!(s, "  </image>");
+        image(&mut s, "specular_occlusion_image", "color3", &maps.specular_occlusion_png, " colorspace=\"srgb_texture\"");
         let _ = writeln!(s, "  <multiply name=\"specular_colour\" type=\"color3\">");
         let _ = writeln!(s, "    <input name=\"in1\" type=\"color3\" nodename=\"specular_occlusion_image\" />");
         let _ = writeln!(s, "    <input name=\"in2\" type=\"color3\" value=\"{c}, {c}, {c}\" />");
