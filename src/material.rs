@@ -320,7 +320,7 @@ mod tests {
             let (ior, colour) = ior_for_f0(f0);
             let back = ((ior - 1.0) / (ior + 1.0)).powi(2) * colour;
             assert!((back - f0).abs() < 1e-5, "f0 {f0}: ior {ior} colour {colour} gives {back}");
-            assert!(ior >= 1.0 && ior <= MAX_IOR);
+            assert!((1.0..=MAX_IOR).contains(&ior));
         }
         assert_eq!(ior_for_f0(0.04).1, 1.0);
         assert!((ior_for_f0(0.04).0 - 1.5).abs() < 1e-4);

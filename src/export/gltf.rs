@@ -22,42 +22,55 @@ pub const GLTF_FILE: &str = "material.gltf";
 /// Its binary buffer.
 pub const BIN_FILE: &str = "material.bin";
 
-/// Appends `data` (4-byte aligned) to `bin` as a buffer view and an accessor over it.
-fn push_accessor(
-    root: &mut json::Root,
-    bin: &mut Vec<u8>,
-    data: &[u8],
+/// One vertex or index array of the buffer: its bytes and how to read them.
+struct Array<'a> {
+    data: &'a [u8],
     count: usize,
     component: json::accessor::ComponentType,
     type_: json::accessor::Type,
     target: json::buffer::Target,
+    /// Per-component minimum and maximum (glTF requires them for positions).
     bounds: Option<([f32; 3], [f32; 3])>,
-) -> json::Index<json::Accessor> {
-    while bin.len() % 4 != 0 {
-        bin.push(0);
-    }
+}
+
+/// `count` float vertices of `type_` in `data`.
+fn vertex_array(data: &[u8], count: usize, type_: json::accessor::Type) -> Array<'_> {
+    Array { data, count, component: json::accessor::ComponentType::F32, type_, target: json::buffer::Target::ArrayBuffer, bounds: None }
+}
+
+// The sphere's vertex indices fit the 16-bit index accessor.
+const _: () = assert!((super::mesh::SEGMENTS + 1) * (super::mesh::RINGS + 1) <= u16::MAX as usize);
+
+/// Pads `bin` to a multiple of 4 bytes (glTF's alignment for float data).
+fn align4(bin: &mut Vec<u8>) {
+    bin.resize(bin.len().next_multiple_of(4), 0);
+}
+
+/// Appends `a` (4-byte aligned) to `bin` as a buffer view and an accessor over it.
+fn push_accessor(root: &mut json::Root, bin: &mut Vec<u8>, a: Array<'_>) -> json::Index<json::Accessor> {
+    align4(bin);
     let offset = bin.len();
-    bin.extend_from_slice(data);
+    bin.extend_from_slice(a.data);
     let view = root.push(json::buffer::View {
         buffer: json::Index::new(0),
-        byte_length: USize64::from(data.len()),
+        byte_length: USize64::from(a.data.len()),
         byte_offset: Some(USize64::from(offset)),
         byte_stride: None,
         name: None,
-        target: Some(Valid(target)),
+        target: Some(Valid(a.target)),
         extensions: None,
         extras: Default::default(),
     });
     root.push(json::Accessor {
         buffer_view: Some(view),
         byte_offset: None,
-        count: USize64::from(count),
-        component_type: Valid(json::accessor::GenericComponentType(component)),
+        count: USize64::from(a.count),
+        component_type: Valid(json::accessor::GenericComponentType(a.component)),
         extensions: None,
         extras: Default::default(),
-        type_: Valid(type_),
-        min: bounds.map(|(lo, _)| serde_json::json!(lo)),
-        max: bounds.map(|(_, hi)| serde_json::json!(hi)),
+        type_: Valid(a.type_),
+        min: a.bounds.map(|(lo, _)| serde_json::json!(lo)),
+        max: a.bounds.map(|(_, hi)| serde_json::json!(hi)),
         name: None,
         normalized: false,
         sparse: None,
@@ -98,23 +111,29 @@ pub fn document(mat: &ExportedMaterial, mesh: &SphereMesh, name: &str) -> (json:
     let mut bin = Vec::new();
     let textured = mat.maps.is_some();
     let n = mesh.positions.len();
-    let pos = push_accessor(&mut root, &mut bin, &f32_bytes(&mesh.positions), n, C::F32, T::Vec3, Target::ArrayBuffer, Some(([-1.0; 3], [1.0; 3])));
-    let nrm = push_accessor(&mut root, &mut bin, &f32_bytes(&mesh.normals), n, C::F32, T::Vec3, Target::ArrayBuffer, None);
+    let positions = f32_bytes(&mesh.positions);
+    let pos = push_accessor(&mut root, &mut bin, Array { bounds: Some(([-1.0; 3], [1.0; 3])), ..vertex_array(&positions, n, T::Vec3) });
+    let nrm = push_accessor(&mut root, &mut bin, vertex_array(&f32_bytes(&mesh.normals), n, T::Vec3));
     let mut attributes = std::collections::BTreeMap::new();
     attributes.insert(Valid(json::mesh::Semantic::Positions), pos);
     attributes.insert(Valid(json::mesh::Semantic::Normals), nrm);
     if textured {
-        let uv = push_accessor(&mut root, &mut bin, &f32_bytes(&mesh.uv), n, C::F32, T::Vec2, Target::ArrayBuffer, None);
-        let tan = push_accessor(&mut root, &mut bin, &f32_bytes(&mesh.tangents), n, C::F32, T::Vec4, Target::ArrayBuffer, None);
+        let uv = push_accessor(&mut root, &mut bin, vertex_array(&f32_bytes(&mesh.uv), n, T::Vec2));
+        let tan = push_accessor(&mut root, &mut bin, vertex_array(&f32_bytes(&mesh.tangents), n, T::Vec4));
         attributes.insert(Valid(json::mesh::Semantic::TexCoords(0)), uv);
         attributes.insert(Valid(json::mesh::Semantic::Tangents), tan);
     }
     let index_bytes: Vec<u8> = mesh.triangles.iter().flatten().flat_map(|&i| (i as u16).to_le_bytes()).collect();
-    let indices =
-        push_accessor(&mut root, &mut bin, &index_bytes, mesh.triangles.len() * 3, C::U16, T::Scalar, Target::ElementArrayBuffer, None);
-    while bin.len() % 4 != 0 {
-        bin.push(0);
-    }
+    let index_array = Array {
+        data: &index_bytes,
+        count: mesh.triangles.len() * 3,
+        component: C::U16,
+        type_: T::Scalar,
+        target: Target::ElementArrayBuffer,
+        bounds: None,
+    };
+    let indices = push_accessor(&mut root, &mut bin, index_array);
+    align4(&mut bin);
     root.push(json::Buffer {
         byte_length: USize64::from(bin.len()),
         name: None,
@@ -156,7 +175,6 @@ pub fn document(mat: &ExportedMaterial, mesh: &SphereMesh, name: &str) -> (json:
                 ior: json::extensions::material::IndexOfRefraction(mat.ior),
                 extras: Default::default(),
             }),
-            ..Default::default()
         }),
         ..Default::default()
     });
