@@ -2,9 +2,10 @@
 //! "swatch.material/1"), `sphere.exr` and `preview.png`, written into a staging folder that is
 //! renamed into place only when complete, so a package appears whole or not at all.
 
-use crate::brdf::Brdf;
 use crate::error::{Error, Result};
 use crate::estimate::{Estimate, EstimatorSettings};
+use crate::export::ExportedMaterial;
+use crate::material::{BrdfRecord, Material};
 use crate::image::{luminance, Mask, RgbImage};
 use crate::io;
 use serde::Serialize;
@@ -21,15 +22,15 @@ pub struct MaterialJson<'a> {
     pub schema: &'static str,
     /// Capture name.
     pub capture: String,
-    /// The estimate.
-    pub brdf: BrdfJson,
+    /// The estimate (capture-format.md's `brdf` block).
+    pub brdf: BrdfRecord,
     /// White balance applied before estimation.
     pub white_balance: WhiteBalance,
     /// Loss curve, warnings and the estimator's state.
     pub diagnostics: Diagnostics<'a>,
     /// 90 % intervals of the brdf's parameters (absent for the paper method).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub uncertainty: Option<&'a crate::estimate::uncertainty::Uncertainty>,
+    pub uncertainty: Option<crate::estimate::uncertainty::Uncertainty>,
     /// Shadowing and interreflection: whether the fit forgave them, the evidence and the
     /// threshold (absent for the paper method).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -38,22 +39,87 @@ pub struct MaterialJson<'a> {
     pub timings_ms: BTreeMap<String, f64>,
     /// Every setting the estimator ran with (the paper's open choices included).
     pub estimator: &'a EstimatorSettings,
+    /// `swatch process`'s additions (absent for `swatch estimate`).
+    #[serde(flatten)]
+    pub process: Option<ProcessRecord<'a>>,
+    /// The glTF / USD / MaterialX exports: the BRDF they carry, its GGX fit, ior and maps.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub exports: Option<ExportedMaterial>,
     /// Which program wrote this.
     pub software: Software,
 }
 
-/// `brdf` of material.json.
+/// What `swatch process` adds to material.json: the chart, where the images came from, the
+/// estimator's own step times and the mesostructure block.
 #[derive(Debug, Serialize)]
-pub struct BrdfJson {
-    /// The lobe's model name ([`crate::brdf::Lobe::model_name`]): "cook-torrance-beckmann-schlick"
-    /// for the conventions.md model.
-    pub model: &'static str,
-    /// rho_d, linear RGB.
-    pub diffuse_albedo: [f32; 3],
-    /// rho_s (Schlick F0).
-    pub specular_albedo: f32,
-    /// Roughness m of the lobe (Beckmann RMS slope).
-    pub roughness: f32,
+pub struct ProcessRecord<'a> {
+    /// The chart as read (null when none was accepted).
+    pub chart: Option<&'a crate::chart::ChartReading>,
+    /// Every chart candidate, accepted or not.
+    pub chart_candidates: &'a [crate::chart::Candidate],
+    /// The inputs and the images the estimate used.
+    pub inputs: InputsRecord,
+    /// Milliseconds per estimator step.
+    pub estimate_steps_ms: BTreeMap<String, f64>,
+    /// What was synthesised and how well, or why not (mesostructure section of the README).
+    pub mesostructure: serde_json::Value,
+}
+
+/// `inputs` of material.json.
+#[derive(Clone, Debug, Serialize)]
+pub struct InputsRecord {
+    /// Where the exemplar came from.
+    pub exemplar: ViewSource,
+    /// Where the probe came from.
+    pub probe: ViewSource,
+    /// How `exemplar_hdr.exr` relates to the photo.
+    pub exemplar_hdr: ExemplarHdr,
+    /// How `probe_hdr.exr` is oriented.
+    pub probe_hdr: ProbeHdr,
+}
+
+/// One view (exemplar or probe): merged from brackets, or read from a merged file.
+#[derive(Clone, Debug, Serialize)]
+#[serde(untagged)]
+pub enum ViewSource {
+    /// Bracketed exposures merged by swatch.
+    Brackets {
+        /// The bracket folder.
+        brackets: String,
+        /// Number of brackets.
+        count: usize,
+        /// Relative exposure of each bracket (t ISO / 100 / N^2, seconds).
+        relative_exposures_s: Vec<f64>,
+        /// Alignment shift of each bracket, pixels.
+        aligned_offsets_px: Vec<(i32, i32)>,
+        /// The merge mode.
+        merge_mode: crate::hdr::MergeMode,
+        /// Where the camera response came from (none for 16-bit brackets).
+        response: Option<String>,
+        /// Pixels clipped in every bracket.
+        clipped_pixels: usize,
+    },
+    /// An already merged HDR file.
+    File {
+        /// Its path.
+        file: String,
+    },
+}
+
+/// `inputs.exemplar_hdr`: the crop of the photo and the scale of exemplar_hdr.exr.
+#[derive(Clone, Debug, Serialize)]
+pub struct ExemplarHdr {
+    /// `[x, y, w, h]` of the crop in photo pixels.
+    pub crop_px: [usize; 4],
+    /// Photo pixels per exemplar_hdr.exr pixel.
+    pub scale: usize,
+}
+
+/// `inputs.probe_hdr`: the panorama's yaw (conventions.md `yaw_deg`), degrees.
+#[derive(Clone, Debug, Serialize)]
+pub struct ProbeHdr {
+    /// Panorama longitude of the camera's viewing direction, degrees.
+    pub yaw_deg: f32,
 }
 
 /// `white_balance` of material.json.
@@ -112,19 +178,26 @@ pub fn preview_size(mask: &Mask, max: usize) -> usize {
 }
 
 impl<'a> MaterialJson<'a> {
-    /// Assembles material.json from an estimate.
+    /// Assembles material.json from an estimate (its material without maps or exports).
     pub fn new(capture: &str, est: &'a Estimate, settings: &'a EstimatorSettings, wb: WhiteBalance, extra_warnings: &[String]) -> Self {
+        Self::from_material(capture, &Material::from_estimate(est), est, settings, wb, extra_warnings)
+    }
+
+    /// Assembles material.json from `material` (brdf, uncertainty) and the estimate's diagnostics.
+    pub fn from_material(
+        capture: &str,
+        material: &Material,
+        est: &'a Estimate,
+        settings: &'a EstimatorSettings,
+        wb: WhiteBalance,
+        extra_warnings: &[String],
+    ) -> Self {
         let mut warnings = extra_warnings.to_vec();
         warnings.extend(est.warnings.iter().cloned());
         Self {
             schema: SCHEMA,
             capture: capture.to_string(),
-            brdf: BrdfJson {
-                model: est.lobe.model_name(),
-                diffuse_albedo: est.brdf.diffuse_albedo,
-                specular_albedo: est.brdf.specular_albedo,
-                roughness: est.brdf.roughness,
-            },
+            brdf: material.brdf_record(),
             white_balance: wb,
             diagnostics: Diagnostics {
                 profile_loss: &est.profile_loss,
@@ -136,31 +209,15 @@ impl<'a> MaterialJson<'a> {
                 noise_sqrt: est.noise_sqrt,
                 photo_pixels: est.photo_pixels,
             },
-            uncertainty: est.uncertainty.as_ref(),
+            uncertainty: material.uncertainty.clone(),
             model_terms: est.model_terms,
             timings_ms: est.timings_ms.clone(),
             estimator: settings,
+            process: None,
+            exports: None,
             software: Software::this(),
         }
     }
-}
-
-/// Reads the `brdf` block of a material.json.
-pub fn read_brdf(path: &Path) -> Result<Brdf> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, "reading the material", e))?;
-    let v: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| Error::invalid(path, format!("not valid JSON: {e}")))?;
-    let b = v.get("brdf").ok_or_else(|| Error::invalid(path, "no \"brdf\" object"))?;
-    let brdf: Brdf = serde_json::from_value(b.clone())
-        .map_err(|e| Error::invalid(path, format!("\"brdf\" needs diffuse_albedo, specular_albedo, roughness: {e}")))?;
-    let ok = brdf.diffuse_albedo.iter().all(|x| (0.0..=1.0).contains(x))
-        && (0.0..=1.0).contains(&brdf.specular_albedo)
-        && brdf.roughness.is_finite()
-        && brdf.roughness > 0.0;
-    if !ok {
-        return Err(Error::invalid(path, "albedos must lie in [0, 1] and roughness must be positive"));
-    }
-    Ok(brdf)
 }
 
 /// Exposure that maps the 99th-percentile luminance inside `mask` to 0.8 (preview tone mapping
