@@ -40,8 +40,52 @@ pub enum Command {
     /// package (or error.json) in the outbox, exactly once.
     Watch(WatchArgs),
     /// Summarise an outbox's journal: counts per state, captures claimed but not finished,
-    /// the last entries.
+    /// the last entries; then the Slurm state of its queued and running captures.
     Status(StatusArgs),
+    /// Submit the inbox's complete captures that are neither done nor queued to Slurm as one
+    /// array job (one task per capture version); prints the job id.
+    Submit(SubmitArgs),
+    /// One array task of a `swatch submit` job (run by Slurm, not by hand).
+    #[command(hide = true)]
+    SlurmTask(SlurmTaskArgs),
+}
+
+/// `swatch submit`.
+#[derive(Debug, Args)]
+pub struct SubmitArgs {
+    /// Station configuration (default: config/station.toml when it exists): inbox, outbox,
+    /// speed, response and the `[slurm]` table.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Inbox folder (overrides the configuration).
+    #[arg(long)]
+    pub inbox: Option<PathBuf>,
+    /// Outbox folder on storage every node sees (overrides the configuration).
+    #[arg(long)]
+    pub outbox: Option<PathBuf>,
+    /// Slurm partition (default: the configuration's, else the cluster's default).
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// Tasks of the array running at once (`--array=...%N`).
+    #[arg(long)]
+    pub max_parallel: Option<u32>,
+    /// Settle time: a capture is complete when no file changed for this long.
+    #[arg(long)]
+    pub settle_ms: Option<u64>,
+    /// A capture version submitted this many times without finishing is not submitted again.
+    #[arg(long, default_value_t = crate::slurm::executor::MAX_SUBMISSIONS)]
+    pub max_submissions: usize,
+    /// Options passed to sbatch as they are, after `--` (`-- --time=00:30:00 --mem=4G`).
+    #[arg(last = true)]
+    pub sbatch_args: Vec<String>,
+}
+
+/// `swatch slurm-task`.
+#[derive(Debug, Args)]
+pub struct SlurmTaskArgs {
+    /// The batch manifest (OUTBOX/.slurm/batch-*.json).
+    #[arg(long)]
+    pub manifest: PathBuf,
 }
 
 /// `swatch watch`.
@@ -72,6 +116,9 @@ pub struct WatchArgs {
     /// Seconds running jobs get to finish on SIGINT/SIGTERM.
     #[arg(long)]
     pub grace_s: Option<u64>,
+    /// Where captures run: worker threads here (default) or Slurm array jobs.
+    #[arg(long, value_enum)]
+    pub executor: Option<crate::watch::config::Executor>,
 }
 
 /// `swatch status`.
@@ -211,6 +258,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Merge(a) => run_merge(a),
         Command::Watch(a) => run_watch(a),
         Command::Status(a) => run_status(a),
+        Command::Submit(a) => run_submit(a),
+        Command::SlurmTask(a) => run_slurm_task(a),
     }
 }
 
@@ -438,19 +487,11 @@ fn run_watch(a: WatchArgs) -> Result<()> {
         settle_ms: a.settle_ms,
         poll_interval_ms: a.poll_interval_ms,
         grace_s: a.grace_s,
+        executor: a.executor,
     };
     let cfg = StationConfig::load(a.config.as_deref(), &overrides)?;
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, stop.clone()).map_err(|e| Error::Usage(format!("installing the signal handler: {e}")))?;
-    }
-    // Operator log lines at info level unless RUST_LOG says otherwise.
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let dispatch = tracing::Dispatch::new(tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_writer(std::io::stderr)
-        .finish());
+    let stop = stop_flag()?;
+    let dispatch = operator_log();
     let summary = tracing::dispatcher::with_default(&dispatch, || crate::watch::run(&cfg, a.once, stop))?;
     if a.once && summary.failed > 0 {
         return Err(Error::Usage(format!(
@@ -462,12 +503,85 @@ fn run_watch(a: WatchArgs) -> Result<()> {
     Ok(())
 }
 
+/// A flag set by SIGINT or SIGTERM.
+fn stop_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).map_err(|e| Error::Usage(format!("installing the signal handler: {e}")))?;
+    }
+    Ok(stop)
+}
+
+/// Operator log lines on stderr at info level unless RUST_LOG says otherwise.
+fn operator_log() -> tracing::Dispatch {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing::Dispatch::new(
+        tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+            .with_writer(std::io::stderr)
+            .finish(),
+    )
+}
+
 fn run_status(a: StatusArgs) -> Result<()> {
     let journal = crate::watch::Journal::new(&a.outbox);
-    if !journal.path().is_file() {
+    if !journal.exists() {
         return Err(Error::invalid(journal.path(), "no journal here: is this the outbox of a `swatch watch` station?"));
     }
     let entries = journal.read()?;
     print!("{}", crate::watch::journal::summary(&entries, a.last));
+    // The Slurm part, apart from the journal summary above.
+    if a.outbox.join(crate::slurm::manifest::SLURM_DIR).is_dir() {
+        print!("{}", crate::slurm::status::slurm_status(&a.outbox, &entries));
+    }
+    Ok(())
+}
+
+fn run_submit(a: SubmitArgs) -> Result<()> {
+    use crate::watch::{Overrides, StationConfig};
+    let overrides = Overrides { inbox: a.inbox, outbox: a.outbox, settle_ms: a.settle_ms, ..Overrides::default() };
+    let mut cfg = StationConfig::load(a.config.as_deref(), &overrides)?;
+    if a.partition.is_some() {
+        cfg.slurm.partition = a.partition;
+    }
+    if a.max_parallel.is_some() {
+        cfg.slurm.max_parallel = a.max_parallel;
+    }
+    if a.max_parallel == Some(0) {
+        return Err(Error::Usage("--max-parallel must be at least 1".into()));
+    }
+    cfg.slurm.sbatch_args.extend(a.sbatch_args);
+    let mut settings = crate::slurm::executor::batch_settings(&cfg)?;
+    settings.max_submissions = a.max_submissions;
+    let dispatch = operator_log();
+    let s = tracing::dispatcher::with_default(&dispatch, || {
+        crate::slurm::submit::submit(&cfg.inbox, std::time::Duration::from_millis(cfg.settle_ms), &settings)
+    })?;
+    for j in &s.jobs {
+        println!("{j}");
+    }
+    eprintln!(
+        "submitted {} capture versions{}; {} already done or failed, {} queued or running, {} not complete yet{}",
+        s.submitted,
+        if s.jobs.is_empty() { String::new() } else { format!(" as job {}", s.jobs.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")) },
+        s.finished,
+        s.queued,
+        s.not_complete,
+        if s.given_up.is_empty() { String::new() } else { format!(", given up on {} ({})", s.given_up.len(), s.given_up.join(", ")) }
+    );
+    Ok(())
+}
+
+fn run_slurm_task(a: SlurmTaskArgs) -> Result<()> {
+    let stop = stop_flag()?;
+    let dispatch = operator_log();
+    let code = tracing::dispatcher::with_default(&dispatch, || crate::slurm::task::run(&a.manifest, stop)).unwrap_or_else(|e| {
+        eprintln!("error: {e}");
+        2 // the task could not work: not the capture's fault
+    });
+    if code != 0 {
+        std::process::exit(code);
+    }
     Ok(())
 }

@@ -29,7 +29,9 @@ pub mod estimate;
 pub mod devset;
 pub mod package;
 pub mod process;
+pub mod owner;
 pub mod watch;
+pub mod slurm;
 pub mod cli;
 
 pub use error::{Error, Result};

@@ -198,10 +198,10 @@ pub fn side_by_side(crop: &RgbImage, sphere: &RgbImage) -> RgbImage {
     out
 }
 
-/// Staging folder beside `dest`: `.<name>.staging-<pid>`.
-fn staging_dir(dest: &Path) -> PathBuf {
+/// Staging folder beside `dest`: `.<name>.staging-<pid>@<host>[@slurm<job>_<task>]`.
+pub fn staging_dir(dest: &Path) -> PathBuf {
     let name = dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "package".into());
-    dest.with_file_name(format!(".{name}.staging-{}", std::process::id()))
+    dest.with_file_name(crate::owner::staging_name(&name))
 }
 
 /// Writes a package: `write` fills the staging folder; it is then renamed onto `dest`
@@ -215,10 +215,8 @@ pub fn write_package(dest: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Re
     std::fs::create_dir_all(&stage).map_err(|e| Error::io(&stage, "creating the staging folder", e))?;
     let result = write(&stage).and_then(|()| {
         if dest.exists() {
-            let old = dest.with_file_name(format!(
-                ".{}.old-{}",
-                dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-                std::process::id()
+            let old = dest.with_file_name(crate::owner::set_aside_name(
+                &dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
             ));
             std::fs::rename(dest, &old).map_err(|e| Error::io(dest, "moving the previous package aside", e))?;
             std::fs::rename(&stage, dest).map_err(|e| Error::io(dest, "renaming the package into place", e))?;

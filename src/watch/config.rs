@@ -23,6 +23,39 @@ pub enum OnFinished {
     Keep,
 }
 
+/// Where the daemon runs the captures.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Executor {
+    /// Worker threads in the daemon.
+    #[default]
+    Local,
+    /// Slurm array jobs (`crate::slurm`).
+    Slurm,
+}
+
+/// How captures go to Slurm (`[slurm]` in station.toml; `swatch submit` flags).
+#[derive(Clone, Debug, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SlurmOptions {
+    /// `--partition` for sbatch; `None` uses the cluster's default partition.
+    pub partition: Option<String>,
+    /// Tasks of one array job running at once (sbatch `--array=...%N`); `None`: no limit.
+    pub max_parallel: Option<u32>,
+    /// Further sbatch options, passed through as given (`["--time=00:30:00", "--mem=4G"]`).
+    pub sbatch_args: Vec<String>,
+    /// The daemon asks squeue about its jobs at most this often (seconds).
+    pub poll_s: u64,
+    /// The daemon gathers ready captures for this long into one array job (milliseconds).
+    pub batch_ms: u64,
+}
+
+impl Default for SlurmOptions {
+    fn default() -> Self {
+        Self { partition: None, max_parallel: None, sbatch_args: Vec::new(), poll_s: 30, batch_ms: 5000 }
+    }
+}
+
 /// The file as written: every key optional.
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -36,6 +69,8 @@ struct StationFile {
     on_finished: Option<OnFinished>,
     speed: Option<Speed>,
     response: Option<PathBuf>,
+    executor: Option<Executor>,
+    slurm: Option<SlurmOptions>,
 }
 
 /// The resolved station configuration.
@@ -60,6 +95,10 @@ pub struct StationConfig {
     /// Camera response curve (.json or .toml in calib/) for every capture's 8-bit brackets;
     /// `None` recovers one per capture from its exemplar brackets.
     pub response: Option<PathBuf>,
+    /// Local worker threads or Slurm.
+    pub executor: Executor,
+    /// The Slurm executor's settings.
+    pub slurm: SlurmOptions,
 }
 
 impl Default for StationConfig {
@@ -74,6 +113,8 @@ impl Default for StationConfig {
             on_finished: OnFinished::Keep,
             speed: Speed::Default,
             response: None,
+            executor: Executor::Local,
+            slurm: SlurmOptions::default(),
         }
     }
 }
@@ -93,6 +134,8 @@ pub struct Overrides {
     pub poll_interval_ms: Option<u64>,
     /// `--grace-s`.
     pub grace_s: Option<u64>,
+    /// `--executor`.
+    pub executor: Option<Executor>,
 }
 
 impl StationConfig {
@@ -110,6 +153,8 @@ impl StationConfig {
             on_finished: file.on_finished.unwrap_or(d.on_finished),
             speed: file.speed.unwrap_or(d.speed),
             response: file.response,
+            executor: file.executor.unwrap_or(d.executor),
+            slurm: file.slurm.unwrap_or(d.slurm),
         };
         c.validate().map_err(|m| Error::invalid(path, m))?;
         Ok(c)
@@ -142,6 +187,7 @@ impl StationConfig {
         c.settle_ms = overrides.settle_ms.unwrap_or(c.settle_ms);
         c.poll_interval_ms = overrides.poll_interval_ms.unwrap_or(c.poll_interval_ms);
         c.grace_s = overrides.grace_s.unwrap_or(c.grace_s);
+        c.executor = overrides.executor.unwrap_or(c.executor);
         c.validate().map_err(Error::Usage)?;
         Ok(c)
     }
@@ -152,6 +198,12 @@ impl StationConfig {
         }
         if self.poll_interval_ms == 0 {
             return Err("poll_interval_ms must be at least 1".into());
+        }
+        if self.slurm.max_parallel == Some(0) {
+            return Err("slurm.max_parallel must be at least 1".into());
+        }
+        if self.slurm.poll_s == 0 {
+            return Err("slurm.poll_s must be at least 1 (squeue is asked at most this often)".into());
         }
         Ok(())
     }

@@ -3,14 +3,14 @@
 //! bounded channel, claims each capture version with an exclusive lock so that daemons
 //! sharing an inbox never process it twice, and journals every step.
 //!
-//! - Claim: `OUTBOX/.claims/<name>-<version>.claim`, opened and locked with
-//!   `File::try_lock` (flock, exclusive, non-blocking), holding "pid host". The kernel drops
-//!   the lock when its holder dies (even `kill -9`), so a dead daemon's claim is taken over
-//!   by the next one to try. Under the lock the journal is read again: a version journalled
-//!   done or failed is skipped.
+//! - Claim: `OUTBOX/.claims/<name>-<version>.<attempt>.claim`, created with O_EXCL and
+//!   flocked (`claim`): a dead holder's claim is taken over by the next one to try. Under the
+//!   claim the journal is read again: a version journalled done or failed is skipped.
 //! - Restart: versions journalled done/failed are skipped; one journalled claimed only (the
-//!   daemon died) is processed again; staging folders `.NAME.staging-PID` and
-//!   `.NAME.old-PID` in the outbox whose PID is not running are removed at startup.
+//!   daemon died) is processed again; staging folders `.NAME.staging-TAG` and
+//!   `.NAME.old-TAG` (`crate::owner`) whose writer is not running are removed at startup.
+//! - Executor: with `executor = "slurm"` the ready captures go to Slurm array jobs instead of
+//!   local workers (`crate::slurm::executor`); the rules above hold for both.
 //! - Versions: the version is a hash of the capture's file set (names, sizes, mtimes). A
 //!   capture changed after processing is a new version and is processed again; its package
 //!   replaces `OUTBOX/<name>/` (an atomic rename) and the journal records the new version.
@@ -18,32 +18,23 @@
 //!   then this process's staging folders are removed and the daemon returns.
 
 use std::collections::{HashMap, HashSet};
-use std::fs::TryLockError;
-use std::io::Write;
-use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
 
 use crossbeam_channel::{bounded, unbounded, Receiver, Select, Sender, TrySendError};
 use notify::{RecursiveMode, Watcher};
-use serde_json::json;
 use tracing::{debug, info, warn};
 
-use super::config::StationConfig;
-use super::journal::{hostname, Entry, Journal};
+use super::claim::NoScheduler;
+use super::config::{Executor, StationConfig};
+use super::job::{self, JobContext, Outcome, CLAIMS};
+use super::journal::Journal;
 use super::scan::{Ready, Scanner};
 use crate::error::{Error, Result};
 use crate::estimate::{self, EstimatorSettings};
-use crate::process::{self, ProcessFailure, ProcessSettings};
-
-/// Environment variable naming a capture whose job panics (fault injection for tests); read only
-/// in builds with the `fault-injection` feature, which only the tests enable.
-pub const FAULT_PANIC_ENV: &str = "SWATCH_FAULT_PANIC";
-
-/// Folder of claims inside the outbox.
-pub const CLAIMS: &str = ".claims";
+use crate::owner::Owner;
+use crate::process::ProcessSettings;
 
 /// What one run of the daemon did.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -56,26 +47,17 @@ pub struct RunSummary {
     pub skipped: usize,
 }
 
-/// What a worker made of a job.
-#[derive(Debug)]
-enum Outcome {
-    Done,
-    Failed,
-    /// Journalled done or failed already (by another daemon, or before a restart).
-    AlreadyFinished,
-    /// Another live daemon holds the claim: try again later.
-    Busy,
-    /// Not started because the daemon is stopping.
-    Abandoned,
-}
+/// What a worker made of a job: its outcome, or `None` when it was not started because the
+/// daemon is stopping.
+type Worked = Option<Outcome>;
 
-struct Ctx {
-    outbox: PathBuf,
-    claims: PathBuf,
-    journal: Journal,
-    settings: ProcessSettings,
-    stop: Arc<AtomicBool>,
-    host: String,
+/// The process settings the station's configuration asks for.
+pub fn process_settings(cfg: &StationConfig) -> ProcessSettings {
+    ProcessSettings {
+        estimator: EstimatorSettings::preset(estimate::Method::Robust, cfg.speed),
+        response: cfg.response.clone(),
+        ..ProcessSettings::default()
+    }
 }
 
 /// Runs the daemon until `stop` is set, or with `once` until every capture complete at
@@ -88,16 +70,15 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
     std::fs::create_dir_all(&cfg.inbox).map_err(|e| Error::io(&cfg.inbox, "creating the inbox", e))?;
     let claims = cfg.outbox.join(CLAIMS);
     std::fs::create_dir_all(&claims).map_err(|e| Error::io(&claims, "creating the outbox", e))?;
-    remove_stale_staging(&cfg.outbox);
+    if cfg.executor == Executor::Slurm {
+        return crate::slurm::executor::run(cfg, once, stop);
+    }
+    let me = Owner::this();
+    job::remove_stale_staging(&cfg.outbox, &me, &NoScheduler, None);
     let journal = Journal::new(&cfg.outbox);
     let mut finished: HashSet<(String, String)> =
         journal.read()?.into_iter().filter(|e| e.is_final()).map(|e| (e.capture, e.version)).collect();
-    let settings = ProcessSettings {
-        estimator: EstimatorSettings::preset(estimate::Method::Robust, cfg.speed),
-        response: cfg.response.clone(),
-        ..ProcessSettings::default()
-    };
-    let ctx = Arc::new(Ctx { outbox: cfg.outbox.clone(), claims, journal, settings, stop: stop.clone(), host: hostname() });
+    let ctx = Arc::new(JobContext { outbox: cfg.outbox.clone(), journal, settings: process_settings(cfg), me: me.clone() });
     info!(inbox = %cfg.inbox.display(), outbox = %cfg.outbox.display(), workers = cfg.workers, settle_ms = cfg.settle_ms, once, "station started");
 
     // Events only wake the loop; the scan decides.
@@ -115,14 +96,14 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
     };
 
     let (job_tx, job_rx) = bounded::<Ready>(cfg.workers);
-    let (res_tx, res_rx) = unbounded::<(Ready, Outcome)>();
+    let (res_tx, res_rx) = unbounded::<(Ready, Worked)>();
     let dispatch = tracing::dispatcher::get_default(|d| d.clone());
     let mut handles = Vec::new();
     for i in 0..cfg.workers {
-        let (rx, tx, ctx, d) = (job_rx.clone(), res_tx.clone(), ctx.clone(), dispatch.clone());
+        let (rx, tx, ctx, d, stop) = (job_rx.clone(), res_tx.clone(), ctx.clone(), dispatch.clone(), stop.clone());
         let h = std::thread::Builder::new()
             .name(format!("swatch-worker-{i}"))
-            .spawn(move || tracing::dispatcher::with_default(&d, || worker(&rx, &tx, &ctx)))
+            .spawn(move || tracing::dispatcher::with_default(&d, || worker(&rx, &tx, &ctx, &stop)))
             .map_err(|e| Error::Usage(format!("starting a worker thread: {e}")))?;
         handles.push(h);
     }
@@ -141,14 +122,14 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
         for (job, outcome) in res_rx.try_iter() {
             in_flight.remove(&job.name);
             match outcome {
-                Outcome::Done => summary.done += 1,
-                Outcome::Failed => summary.failed += 1,
-                Outcome::AlreadyFinished => summary.skipped += 1,
-                Outcome::Busy => {
+                Some(Outcome::Done) => summary.done += 1,
+                Some(Outcome::Failed) => summary.failed += 1,
+                Some(Outcome::AlreadyFinished) => summary.skipped += 1,
+                Some(Outcome::Busy) => {
                     busy_until.insert(job.name, Instant::now() + confirm);
                     continue;
                 }
-                Outcome::Abandoned => continue,
+                None => continue,
             }
             logged_skip.insert((job.name.clone(), job.version.clone()));
             finished.insert((job.name, job.version));
@@ -231,9 +212,9 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
             Ok((job, outcome)) => {
                 in_flight.remove(&job.name);
                 match outcome {
-                    Outcome::Done => summary.done += 1,
-                    Outcome::Failed => summary.failed += 1,
-                    Outcome::AlreadyFinished => summary.skipped += 1,
+                    Some(Outcome::Done) => summary.done += 1,
+                    Some(Outcome::Failed) => summary.failed += 1,
+                    Some(Outcome::AlreadyFinished) => summary.skipped += 1,
                     _ => {}
                 }
             }
@@ -247,168 +228,18 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
     } else {
         let names: Vec<&String> = in_flight.keys().collect();
         warn!(?names, "grace period over: leaving unfinished jobs (journalled claimed, redone on restart)");
-        remove_own_staging(&cfg.outbox);
+        job::remove_own_staging(&cfg.outbox, &me);
     }
     info!(done = summary.done, failed = summary.failed, skipped = summary.skipped, "station stopped");
     Ok(summary)
 }
 
-fn worker(rx: &Receiver<Ready>, tx: &Sender<(Ready, Outcome)>, ctx: &Ctx) {
+fn worker(rx: &Receiver<Ready>, tx: &Sender<(Ready, Worked)>, ctx: &JobContext, stop: &AtomicBool) {
     for job in rx.iter() {
-        let outcome = if ctx.stop.load(Ordering::SeqCst) { Outcome::Abandoned } else { work(&job, ctx) };
+        let outcome = if stop.load(Ordering::SeqCst) { None } else { Some(job::run_job(&job, ctx, &NoScheduler)) };
         if tx.send((job, outcome)).is_err() {
             break;
         }
     }
 }
 
-fn work(job: &Ready, ctx: &Ctx) -> Outcome {
-    let claim_path = ctx.claims.join(format!("{}-{}.claim", job.name, job.version));
-    let mut claim = match std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&claim_path) {
-        Ok(f) => f,
-        Err(e) => {
-            warn!(capture = %job.name, "cannot open the claim {}: {e}", claim_path.display());
-            return Outcome::Busy;
-        }
-    };
-    match claim.try_lock() {
-        Ok(()) => {}
-        Err(TryLockError::WouldBlock) => {
-            debug!(capture = %job.name, "claimed by another daemon");
-            return Outcome::Busy;
-        }
-        Err(TryLockError::Error(e)) => {
-            warn!(capture = %job.name, "cannot lock the claim {}: {e}", claim_path.display());
-            return Outcome::Busy;
-        }
-    }
-    // Under the lock: has someone finished this version meanwhile?
-    match ctx.journal.finished(&job.name, &job.version) {
-        Ok(Some(e)) => {
-            info!(capture = %job.name, version = %job.version, by_pid = e.pid, "skipped: already journalled {}", e.state);
-            // A claim file re-created after its finisher removed it: removed again, locked.
-            let _ = std::fs::remove_file(&claim_path);
-            return Outcome::AlreadyFinished;
-        }
-        Ok(None) => {}
-        Err(e) => {
-            warn!(capture = %job.name, "{e}");
-            return Outcome::Busy;
-        }
-    }
-    let _ = claim.set_len(0).and_then(|()| writeln!(claim, "{} {}", std::process::id(), ctx.host));
-    if let Err(e) = ctx.journal.append(&Entry::new(&job.name, &job.version, "claimed")) {
-        warn!(capture = %job.name, "{e}");
-        return Outcome::Busy;
-    }
-    info!(capture = %job.name, version = %job.version, "claimed");
-
-    let dest = ctx.outbox.join(&job.name);
-    let t = Instant::now();
-    let result = catch_unwind(AssertUnwindSafe(|| {
-        // Fault injection for the tests: a job that panics must not take the daemon down.
-        #[cfg(feature = "fault-injection")]
-        if std::env::var_os(FAULT_PANIC_ENV).is_some_and(|v| v == job.name.as_str()) {
-            panic!("fault injected by {FAULT_PANIC_ENV}");
-        }
-        process::process_capture(&job.dir, &dest, &ctx.settings)
-    }));
-    let ms = t.elapsed().as_secs_f64() * 1e3;
-    let mut entry;
-    let outcome = match result {
-        Ok(Ok(report)) => {
-            let b = &report.brdf;
-            info!(
-                capture = %job.name,
-                ms = ms.round(),
-                "done: diffuse_albedo [{:.4}, {:.4}, {:.4}] specular_albedo {:.4} roughness {:.4} -> {}",
-                b.diffuse_albedo[0], b.diffuse_albedo[1], b.diffuse_albedo[2], b.specular_albedo, b.roughness,
-                report.package.display()
-            );
-            entry = Entry::new(&job.name, &job.version, "done");
-            entry.brdf = Some(json!({
-                "diffuse_albedo": b.diffuse_albedo,
-                "specular_albedo": b.specular_albedo,
-                "roughness": b.roughness,
-            }));
-            Outcome::Done
-        }
-        Ok(Err(failure)) => {
-            warn!(capture = %job.name, ms = ms.round(), "failed at {}: {}", failure.stage, failure.error);
-            entry = Entry::new(&job.name, &job.version, "failed");
-            entry.message = Some(failure.to_string());
-            Outcome::Failed
-        }
-        Err(panic) => {
-            let what = panic
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "unknown panic".into());
-            let failure = ProcessFailure {
-                stage: "internal",
-                error: Error::Usage(format!("swatch crashed while processing this capture ({what}); please report it with the capture")),
-            };
-            let name = dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            let _ = std::fs::remove_dir_all(dest.with_file_name(format!(".{name}.staging-{}", std::process::id())));
-            if let Err(e) = process::write_error(&dest, &job.name, &failure) {
-                warn!(capture = %job.name, "writing error.json: {e}");
-            }
-            warn!(capture = %job.name, ms = ms.round(), "failed: {failure}");
-            entry = Entry::new(&job.name, &job.version, "failed");
-            entry.message = Some(failure.to_string());
-            Outcome::Failed
-        }
-    };
-    entry.ms = Some(ms);
-    entry.package = Some(dest.display().to_string());
-    if let Err(e) = ctx.journal.append(&entry) {
-        warn!(capture = %job.name, "{e}");
-    }
-    let _ = std::fs::remove_file(&claim_path);
-    drop(claim);
-    outcome
-}
-
-/// The PID in a `.NAME.staging-PID` / `.NAME.old-PID` folder name.
-fn staging_pid(name: &str) -> Option<u32> {
-    if !name.starts_with('.') {
-        return None;
-    }
-    let (_, pid) = name.rsplit_once(".staging-").or_else(|| name.rsplit_once(".old-"))?;
-    pid.parse().ok()
-}
-
-fn pid_alive(pid: u32) -> bool {
-    Path::new(&format!("/proc/{pid}")).exists()
-}
-
-/// Removes staging folders left in the outbox by processes that are no longer running.
-fn remove_stale_staging(outbox: &Path) {
-    if !Path::new("/proc/self").exists() {
-        return; // cannot tell live processes from dead ones
-    }
-    let Ok(entries) = std::fs::read_dir(outbox) else { return };
-    for e in entries.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        if let Some(pid) = staging_pid(&name) {
-            if pid != std::process::id() && !pid_alive(pid) {
-                match std::fs::remove_dir_all(e.path()) {
-                    Ok(()) => info!(folder = %e.path().display(), pid, "removed a staging folder of a process no longer running"),
-                    Err(err) => warn!(folder = %e.path().display(), "cannot remove a stale staging folder: {err}"),
-                }
-            }
-        }
-    }
-}
-
-/// Removes this process's staging folders (shutdown after the grace period).
-fn remove_own_staging(outbox: &Path) {
-    let Ok(entries) = std::fs::read_dir(outbox) else { return };
-    for e in entries.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        if staging_pid(&name) == Some(std::process::id()) {
-            let _ = std::fs::remove_dir_all(e.path());
-        }
-    }
-}

@@ -1,8 +1,10 @@
 //! The journal: `OUTBOX/journal.jsonl`, one JSON object per line, appended (O_APPEND, one
-//! write per line) and fsynced, shared by every daemon writing to that outbox.
+//! write per line) and fsynced, shared by every local daemon writing to that outbox; Slurm
+//! tasks append to one file per host, `OUTBOX/journal.d/<host>.jsonl`, because O_APPEND is
+//! not atomic between NFS clients. Reading merges them all in time order.
 //!
 //! `{"capture", "version", "state": "claimed"|"done"|"failed", "time" (RFC 3339 UTC),
-//!   "unix_ms", "pid", "host", "package", "ms", "brdf", "message"}`
+//!   "unix_ms", "pid", "host", "slurm" (JOB_TASK), "package", "ms", "brdf", "message"}`
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -10,9 +12,13 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::owner::{hostname, SlurmTask};
 
 /// File name of the journal in the outbox.
 pub const JOURNAL: &str = "journal.jsonl";
+
+/// Folder of the per-host journal files in the outbox.
+pub const JOURNAL_SHARDS: &str = "journal.d";
 
 /// A journal line.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -31,6 +37,9 @@ pub struct Entry {
     pub pid: u32,
     /// Host that wrote the line.
     pub host: String,
+    /// The Slurm array task that wrote the line (`JOB_TASK`), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slurm: Option<String>,
     /// The package folder (done) or the folder holding error.json (failed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub package: Option<String>,
@@ -57,6 +66,7 @@ impl Entry {
             unix_ms: now.as_millis() as u64,
             pid: std::process::id(),
             host: hostname(),
+            slurm: SlurmTask::from_env().map(|t| t.id()),
             package: None,
             ms: None,
             brdf: None,
@@ -73,18 +83,44 @@ impl Entry {
 /// The journal of one outbox.
 #[derive(Debug, Clone)]
 pub struct Journal {
+    /// `journal.jsonl`.
+    main: PathBuf,
+    /// Where this process appends: `journal.jsonl`, or its host's file in `journal.d/`.
     path: PathBuf,
 }
 
 impl Journal {
-    /// The journal of `outbox`.
+    /// The journal of `outbox`, appended to `journal.jsonl`.
     pub fn new(outbox: &Path) -> Self {
-        Self { path: outbox.join(JOURNAL) }
+        Self { main: outbox.join(JOURNAL), path: outbox.join(JOURNAL) }
     }
 
-    /// Its path.
+    /// The journal of `outbox`, appended to this host's `journal.d/<host>.jsonl`.
+    pub fn per_host(outbox: &Path) -> Self {
+        Self { main: outbox.join(JOURNAL), path: outbox.join(JOURNAL_SHARDS).join(format!("{}.jsonl", hostname())) }
+    }
+
+    /// The file this journal appends to.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Whether any journal file exists.
+    pub fn exists(&self) -> bool {
+        self.main.is_file() || self.shards().is_ok_and(|s| !s.is_empty())
+    }
+
+    fn shards(&self) -> Result<Vec<PathBuf>> {
+        let dir = self.main.with_file_name(JOURNAL_SHARDS);
+        let entries = match std::fs::read_dir(&dir) {
+            Ok(e) => e,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => return Err(Error::io(&dir, "listing the per-host journals", e)),
+        };
+        let mut out: Vec<PathBuf> =
+            entries.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "jsonl")).collect();
+        out.sort();
+        Ok(out)
     }
 
     /// Appends one line and fsyncs it.
@@ -92,6 +128,11 @@ impl Journal {
         let mut line = serde_json::to_string(entry).map_err(|e| Error::invalid(&self.path, format!("serialising: {e}")))?;
         line.push('\n');
         let created = !self.path.exists();
+        if created {
+            if let Some(dir) = self.path.parent().filter(|p| !p.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, "creating the journal folder", e))?;
+            }
+        }
         let mut f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
@@ -108,14 +149,15 @@ impl Journal {
         Ok(())
     }
 
-    /// Every readable line (a torn last line from a crash is skipped); empty when absent.
+    /// Every readable line of `journal.jsonl` and the per-host files, in time order (a torn
+    /// last line from a crash is skipped); empty when absent.
     pub fn read(&self) -> Result<Vec<Entry>> {
-        let text = match std::fs::read_to_string(&self.path) {
-            Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-            Err(e) => return Err(Error::io(&self.path, "reading the journal", e)),
-        };
-        Ok(text.lines().filter(|l| !l.trim().is_empty()).filter_map(|l| serde_json::from_str(l).ok()).collect())
+        let mut out = read_lines(&self.main)?;
+        for shard in self.shards()? {
+            out.extend(read_lines(&shard)?);
+        }
+        out.sort_by_key(|e| e.unix_ms); // stable: one file's order is kept for equal times
+        Ok(out)
     }
 
     /// Whether `capture` at `version` is journalled done or failed.
@@ -124,14 +166,13 @@ impl Journal {
     }
 }
 
-/// This machine's host name (for claims and journal lines).
-pub fn hostname() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .ok()
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .or_else(|| std::env::var("HOSTNAME").ok())
-        .unwrap_or_else(|| "localhost".into())
+fn read_lines(path: &Path) -> Result<Vec<Entry>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(Error::io(path, "reading the journal", e)),
+    };
+    Ok(text.lines().filter(|l| !l.trim().is_empty()).filter_map(|l| serde_json::from_str(l).ok()).collect())
 }
 
 /// Seconds since the epoch as `YYYY-MM-DDTHH:MM:SSZ` (proleptic Gregorian, UTC).

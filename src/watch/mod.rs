@@ -2,8 +2,10 @@
 //! packages (or error.json) in the outbox, each capture version exactly once, across
 //! restarts and across daemons sharing an inbox. See `daemon` for the rules.
 
+pub mod claim;
 pub mod config;
 pub mod daemon;
+pub mod job;
 pub mod journal;
 pub mod scan;
 

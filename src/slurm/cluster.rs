@@ -1,0 +1,186 @@
+//! A one-node Slurm cluster on this machine for the tests and the benchmark: munged,
+//! slurmctld and slurmd on localhost with a generated `slurm.conf`, munge key and state in a
+//! temporary folder, free ports. Needs Debian's `slurm-wlm` and `munge` and root (slurmd
+//! starts job steps as their user). Every daemon started is stopped when the value is dropped,
+//! also when a test fails.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use crate::error::{Error, Result};
+
+const MUNGED: &str = "/usr/sbin/munged";
+const SLURMCTLD: &str = "/usr/sbin/slurmctld";
+const SLURMD: &str = "/usr/sbin/slurmd";
+
+/// A running one-node cluster.
+#[derive(Debug)]
+pub struct LocalCluster {
+    dir: PathBuf,
+    conf: PathBuf,
+    /// The node's name (this host's name).
+    pub node: String,
+    /// The partition jobs go to.
+    pub partition: String,
+}
+
+/// Why no cluster can be started here, or `None` when one can.
+pub fn unavailable() -> Option<String> {
+    for bin in [MUNGED, SLURMCTLD, SLURMD] {
+        if !Path::new(bin).exists() {
+            return Some(format!("{bin} is missing (apt-get install slurm-wlm munge; scripts/setup.sh does)"));
+        }
+    }
+    if Command::new("sbatch").arg("--version").output().is_err() {
+        return Some("sbatch is not on PATH (Debian slurm-client)".into());
+    }
+    let uid = Command::new("id").arg("-u").output().ok().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    if uid.as_deref() != Some("0") {
+        return Some("a local Slurm node needs root (slurmd runs job steps as their user)".into());
+    }
+    None
+}
+
+fn free_port() -> Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").map_err(|e| Error::Usage(format!("finding a free port: {e}")))?;
+    l.local_addr().map(|a| a.port()).map_err(|e| Error::Usage(format!("finding a free port: {e}")))
+}
+
+fn run(cmd: &mut Command, what: &str) -> Result<()> {
+    let out = cmd.output().map_err(|e| Error::Usage(format!("{what}: {e}")))?;
+    if !out.status.success() {
+        return Err(Error::Usage(format!("{what} failed: {}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))));
+    }
+    Ok(())
+}
+
+impl LocalCluster {
+    /// Starts munged, slurmctld and slurmd with `cpus` CPUs on one node under `dir` (a path
+    /// short enough for a socket name), and waits until the node is idle.
+    pub fn start(dir: &Path, cpus: usize) -> Result<Self> {
+        let _ = std::fs::remove_dir_all(dir);
+        for sub in ["state", "spool"] {
+            std::fs::create_dir_all(dir.join(sub)).map_err(|e| Error::io(dir, "creating the cluster folder", e))?;
+        }
+        let node = crate::owner::hostname();
+        // A fresh munge key, readable by root only (munged refuses others).
+        let key = dir.join("munge.key");
+        let mut bytes = vec![0u8; 1024];
+        let mut rng = crate::synth::SplitMix64(std::process::id() as u64 ^ 0x5eed);
+        for b in bytes.iter_mut() {
+            *b = rng.next_u64() as u8;
+        }
+        std::fs::write(&key, &bytes).map_err(|e| Error::io(&key, "writing the munge key", e))?;
+        run(Command::new("chmod").arg("600").arg(&key), "chmod of the munge key")?;
+        let sock = dir.join("munge.sock");
+        let (ctld_port, d_port) = (free_port()?, free_port()?);
+        let d = dir.display();
+        let conf = format!(
+            "ClusterName=swatchtest\nSlurmctldHost={node}(127.0.0.1)\nSlurmUser=root\nSlurmdUser=root\n\
+             SlurmctldPort={ctld_port}\nSlurmdPort={d_port}\nAuthType=auth/munge\nCredType=cred/munge\nAuthInfo=socket={sock}\n\
+             StateSaveLocation={d}/state\nSlurmdSpoolDir={d}/spool\nSlurmctldPidFile={d}/slurmctld.pid\nSlurmdPidFile={d}/slurmd.pid\n\
+             SlurmctldLogFile={d}/slurmctld.log\nSlurmdLogFile={d}/slurmd.log\nProctrackType=proctrack/linuxproc\nTaskPlugin=task/none\n\
+             SelectType=select/cons_tres\nSelectTypeParameters=CR_CPU\nSchedulerType=sched/backfill\nJobCompType=jobcomp/none\n\
+             AccountingStorageType=accounting_storage/none\nJobAcctGatherType=jobacct_gather/none\nMpiDefault=none\n\
+             ReturnToService=2\nMinJobAge=60\nSlurmdTimeout=30\nKillWait=5\nJobRequeue=1\n\
+             NodeName={node} NodeAddr=127.0.0.1 CPUs={cpus} State=UNKNOWN\n\
+             PartitionName=swatch Nodes={node} Default=YES MaxTime=INFINITE State=UP\n",
+            sock = sock.display()
+        );
+        let conf_path = dir.join("slurm.conf");
+        std::fs::write(&conf_path, conf).map_err(|e| Error::io(&conf_path, "writing slurm.conf", e))?;
+        let cluster = Self { dir: dir.to_path_buf(), conf: conf_path.clone(), node: node.clone(), partition: "swatch".into() };
+        // From here on Drop stops whatever was started.
+        run(
+            Command::new(MUNGED)
+                .arg("--force")
+                .arg(format!("--key-file={}", key.display()))
+                .arg(format!("--socket={}", sock.display()))
+                .arg(format!("--pid-file={}/munged.pid", d))
+                .arg(format!("--log-file={}/munged.log", d))
+                .arg(format!("--seed-file={}/munged.seed", d)),
+            "starting munged",
+        )?;
+        run(Command::new(SLURMCTLD).arg("-f").arg(&conf_path).arg("-i"), "starting slurmctld")?;
+        run(Command::new(SLURMD).arg("-f").arg(&conf_path).arg("-N").arg(&node), "starting slurmd")?;
+        let t = Instant::now();
+        loop {
+            let out = Command::new("sinfo").env("SLURM_CONF", &conf_path).args(["-h", "-N", "-o", "%T"]).output();
+            if out.as_ref().is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "idle") {
+                return Ok(cluster);
+            }
+            if t.elapsed() > Duration::from_secs(60) {
+                return Err(Error::Usage(format!(
+                    "the local Slurm node did not become idle in 60 s (sinfo: {:?}); logs in {}",
+                    out.map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string()),
+                    d
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    /// The `slurm.conf` clients must be given (`SLURM_CONF`).
+    pub fn conf(&self) -> &Path {
+        &self.conf
+    }
+
+    /// A command for a Slurm client (or swatch) talking to this cluster.
+    pub fn command(&self, program: impl AsRef<std::ffi::OsStr>) -> Command {
+        let mut c = Command::new(program);
+        c.env("SLURM_CONF", &self.conf);
+        c
+    }
+
+    /// Runs a Slurm client against this cluster; its stdout.
+    pub fn client(&self, program: &str, args: &[&str]) -> Result<String> {
+        let out = self.command(program).args(args).output().map_err(|e| Error::Usage(format!("{program}: {e}")))?;
+        if !out.status.success() {
+            return Err(Error::Usage(format!("{program} {} failed: {}", args.join(" "), String::from_utf8_lossy(&out.stderr).trim())));
+        }
+        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+    }
+
+    /// The last lines of the daemons' logs (for failure messages).
+    pub fn log_tail(&self) -> String {
+        let mut s = String::new();
+        for log in ["slurmctld.log", "slurmd.log"] {
+            let text = std::fs::read_to_string(self.dir.join(log)).unwrap_or_default();
+            let lines: Vec<&str> = text.lines().collect();
+            s.push_str(&format!("--- {log}\n{}\n", lines[lines.len().saturating_sub(15)..].join("\n")));
+        }
+        s
+    }
+}
+
+fn pid_in(path: &Path) -> Option<u32> {
+    std::fs::read_to_string(path).ok()?.trim().parse().ok()
+}
+
+impl Drop for LocalCluster {
+    fn drop(&mut self) {
+        // Jobs first (their steps outlive slurmd), then slurmd, the controller, munge.
+        let _ = self.command("scancel").args(["--quiet", "--partition", &self.partition]).status();
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(10)
+            && self.client("squeue", &["-h", "-o", "%i"]).is_ok_and(|s| !s.trim().is_empty())
+        {
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        for name in ["slurmd", "slurmctld", "munged"] {
+            let Some(pid) = pid_in(&self.dir.join(format!("{name}.pid"))) else { continue };
+            let _ = Command::new("kill").arg("-TERM").arg(pid.to_string()).status();
+            let t = Instant::now();
+            while Path::new(&format!("/proc/{pid}/status")).exists()
+                && !std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default().contains("State:\tZ")
+                && t.elapsed() < Duration::from_secs(10)
+            {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            if t.elapsed() >= Duration::from_secs(10) {
+                let _ = Command::new("kill").arg("-KILL").arg(pid.to_string()).status();
+            }
+        }
+    }
+}
