@@ -15,6 +15,11 @@ dpkg -s python3-numpy >/dev/null 2>&1 || need+=(python3-numpy)
 # EXIF as other tools write it (tests/exif.rs): Python's piexif and exiftool
 dpkg -s python3-piexif >/dev/null 2>&1 || need+=(python3-piexif)
 dpkg -s libimage-exiftool-perl >/dev/null 2>&1 || need+=(libimage-exiftool-perl)
+# swatch submit / watch --executor slurm: the Slurm clients, and for tests/slurm.rs and
+# benches/slurm.rs a one-node cluster on this machine (slurmctld, slurmd, munge)
+dpkg -s slurm-wlm >/dev/null 2>&1 || need+=(slurm-wlm)
+dpkg -s slurm-client >/dev/null 2>&1 || need+=(slurm-client)
+dpkg -s munge >/dev/null 2>&1 || need+=(munge)
 # the benchmark's speed-against-error plot draws its text with DejaVu Sans
 dpkg -s fonts-dejavu-core >/dev/null 2>&1 || need+=(fonts-dejavu-core)
 if [ ${#need[@]} -gt 0 ]; then

@@ -14,5 +14,6 @@ mod paper;
 mod probe;
 mod process;
 mod render;
+mod slurm;
 mod mesostructure;
 mod watch;

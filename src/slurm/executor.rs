@@ -3,8 +3,8 @@
 //! is asked about swatch's jobs at most every `slurm.poll_s` (one call for all of them), and a
 //! capture whose task is no longer queued or running and that is not journalled done or failed
 //! (cancelled, timed out, its node lost without a requeue) is submitted again, up to
-//! `max_submissions` times. `--once` waits until every capture complete at start-up is
-//! journalled done or failed or given up.
+//! `max_submissions` times. `--once` returns when every complete capture is journalled done or
+//! failed (or given up) and none is still settling.
 
 use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -37,7 +37,7 @@ pub fn batch_settings(cfg: &StationConfig) -> Result<BatchSettings> {
 }
 
 /// Runs the Slurm executor until `stop`, or with `once` until the captures complete at
-/// start-up are finished.
+/// complete are finished.
 pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<RunSummary> {
     let settings = batch_settings(cfg)?;
     let me = Owner::this();
@@ -58,7 +58,8 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
     let mut counted: HashSet<(String, String)> = HashSet::new();
     let mut summary = RunSummary::default();
     let mut given_up: HashSet<(String, String)> = HashSet::new();
-    let mut seen_at_start: Option<HashSet<(String, String)>> = None;
+    // Finished before this run: not counted in its summary.
+    let finished_before: HashSet<(String, String)> = submit::finished_versions(&cfg.outbox)?;
     loop {
         if stop.load(Ordering::SeqCst) {
             break;
@@ -86,13 +87,15 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
         for name in &scan.new {
             info!(capture = %name, "capture seen");
         }
-        let start = seen_at_start.get_or_insert_with(|| scan.ready.iter().map(|r| (r.name.clone(), r.version.clone())).collect());
-        for (key, done) in &finished {
-            if start.contains(key) && counted.insert(key.clone()) {
-                if *done {
-                    summary.done += 1;
-                } else {
-                    summary.failed += 1;
+        for r in &scan.ready {
+            let key = (r.name.clone(), r.version.clone());
+            if let Some(done) = finished.get(&key) {
+                if !finished_before.contains(&key) && counted.insert(key) {
+                    if *done {
+                        summary.done += 1;
+                    } else {
+                        summary.failed += 1;
+                    }
                 }
             }
         }
@@ -121,8 +124,13 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
             }
         }
         if once {
-            let open = start.iter().filter(|k| !finished.contains_key(*k) && !given_up.contains(*k)).count();
-            if open == 0 {
+            let open = scan
+                .ready
+                .iter()
+                .map(|r| (r.name.clone(), r.version.clone()))
+                .filter(|k| !finished.contains_key(k) && !given_up.contains(k))
+                .count();
+            if open == 0 && scan.pending == 0 {
                 break;
             }
         }
