@@ -9,25 +9,14 @@
 //! benches/watch.rs. Slurm's CPUs are the node's `CPUs=` (one task per CPU); the local
 //! daemon's are its `--workers`. Needs root, slurm-wlm and munge (scripts/setup.sh).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use swatch::slurm::cluster::{self, LocalCluster};
 use swatch::watch::Journal;
-
-fn make_inbox(root: &Path, n: usize) -> PathBuf {
-    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sample_capture");
-    let inbox = root.join("inbox");
-    for i in 0..n {
-        let dir = inbox.join(format!("c{i:03}"));
-        std::fs::create_dir_all(&dir).unwrap();
-        for f in ["exemplar.exr", "probe.exr", "mask.png", "capture.toml"] {
-            std::fs::copy(sample.join(f), dir.join(f)).unwrap();
-        }
-    }
-    inbox
-}
 
 fn station(root: &Path, inbox: &Path, outbox: &Path) -> PathBuf {
     let config = root.join("station.toml");
@@ -48,7 +37,7 @@ fn done(outbox: &Path) -> (usize, f64) {
 
 fn local(root: &Path, n: usize, workers: usize) -> (f64, f64) {
     let _ = std::fs::remove_dir_all(root);
-    let inbox = make_inbox(root, n);
+    let inbox = common::sample_inbox(root, n);
     let outbox = root.join("outbox");
     let config = station(root, &inbox, &outbox);
     std::thread::sleep(Duration::from_millis(150));
@@ -67,7 +56,7 @@ fn local(root: &Path, n: usize, workers: usize) -> (f64, f64) {
 
 fn slurm(root: &Path, n: usize, cpus: usize) -> (f64, f64) {
     let _ = std::fs::remove_dir_all(root);
-    let inbox = make_inbox(root, n);
+    let inbox = common::sample_inbox(root, n);
     let outbox = root.join("outbox");
     let config = station(root, &inbox, &outbox);
     let cl = LocalCluster::start(&std::env::temp_dir().join(format!("swatch-slurm-bench-{}", std::process::id())), cpus).expect("local Slurm");

@@ -15,17 +15,9 @@ use std::time::{Duration, Instant};
 
 fn main() {
     let n: usize = std::env::var("SWATCH_BENCH_CAPTURES").ok().and_then(|v| v.parse().ok()).unwrap_or(50);
-    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sample_capture");
     let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("bench-watch");
     let _ = std::fs::remove_dir_all(&root);
-    let inbox = root.join("inbox");
-    for i in 0..n {
-        let dir = inbox.join(format!("c{i:03}"));
-        std::fs::create_dir_all(&dir).unwrap();
-        for f in ["exemplar.exr", "probe.exr", "mask.png", "capture.toml"] {
-            std::fs::copy(sample.join(f), dir.join(f)).unwrap();
-        }
-    }
+    let inbox = common::sample_inbox(&root, n);
     let config = root.join("station.toml");
     std::fs::write(
         &config,

@@ -53,25 +53,16 @@ pub enum Command {
 /// `swatch submit`.
 #[derive(Debug, Args)]
 pub struct SubmitArgs {
-    /// Station configuration (default: config/station.toml when it exists): inbox, outbox,
-    /// speed, response and the `[slurm]` table.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Inbox folder (overrides the configuration).
-    #[arg(long)]
-    pub inbox: Option<PathBuf>,
-    /// Outbox folder on storage every node sees (overrides the configuration).
-    #[arg(long)]
-    pub outbox: Option<PathBuf>,
+    /// Configuration (inbox, outbox, speed, response, the `[slurm]` table), inbox, outbox (on
+    /// storage every node sees) and settle time.
+    #[command(flatten)]
+    pub station: StationArgs,
     /// Slurm partition (default: the configuration's, else the cluster's default).
     #[arg(long)]
     pub partition: Option<String>,
     /// Tasks of the array running at once (`--array=...%N`).
     #[arg(long)]
     pub max_parallel: Option<u32>,
-    /// Settle time: a capture is complete when no file changed for this long.
-    #[arg(long)]
-    pub settle_ms: Option<u64>,
     /// A capture version submitted this many times without finishing is not submitted again.
     #[arg(long, default_value_t = crate::slurm::executor::MAX_SUBMISSIONS)]
     pub max_submissions: usize,
@@ -91,15 +82,9 @@ pub struct SlurmTaskArgs {
 /// `swatch watch`.
 #[derive(Debug, Args)]
 pub struct WatchArgs {
-    /// Station configuration (default: config/station.toml when it exists).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Inbox folder (overrides the configuration).
-    #[arg(long)]
-    pub inbox: Option<PathBuf>,
-    /// Outbox folder (overrides the configuration).
-    #[arg(long)]
-    pub outbox: Option<PathBuf>,
+    /// Configuration, inbox, outbox and settle time.
+    #[command(flatten)]
+    pub station: StationArgs,
     /// Process what is complete now, wait for it to finish and exit; the exit status is 1
     /// when a capture of this run failed.
     #[arg(long)]
@@ -107,9 +92,6 @@ pub struct WatchArgs {
     /// Captures processed at once (default: the number of cores).
     #[arg(long)]
     pub workers: Option<usize>,
-    /// Settle time: a capture is complete when no file changed for this long.
-    #[arg(long)]
-    pub settle_ms: Option<u64>,
     /// Rescan the inbox at least this often, file events or not.
     #[arg(long)]
     pub poll_interval_ms: Option<u64>,
@@ -119,6 +101,23 @@ pub struct WatchArgs {
     /// Where captures run: worker threads here (default) or Slurm array jobs.
     #[arg(long, value_enum)]
     pub executor: Option<crate::watch::config::Executor>,
+}
+
+/// The station flags `swatch watch` and `swatch submit` share.
+#[derive(Debug, Args)]
+pub struct StationArgs {
+    /// Station configuration (default: config/station.toml when it exists).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Inbox folder (overrides the configuration).
+    #[arg(long)]
+    pub inbox: Option<PathBuf>,
+    /// Outbox folder (overrides the configuration).
+    #[arg(long)]
+    pub outbox: Option<PathBuf>,
+    /// Settle time: a capture is complete when no file changed for this long.
+    #[arg(long)]
+    pub settle_ms: Option<u64>,
 }
 
 /// `swatch status`.
@@ -481,15 +480,15 @@ fn run_merge(a: MergeArgs) -> Result<()> {
 fn run_watch(a: WatchArgs) -> Result<()> {
     use crate::watch::{Overrides, StationConfig};
     let overrides = Overrides {
-        inbox: a.inbox,
-        outbox: a.outbox,
+        inbox: a.station.inbox,
+        outbox: a.station.outbox,
         workers: a.workers,
-        settle_ms: a.settle_ms,
+        settle_ms: a.station.settle_ms,
         poll_interval_ms: a.poll_interval_ms,
         grace_s: a.grace_s,
         executor: a.executor,
     };
-    let cfg = StationConfig::load(a.config.as_deref(), &overrides)?;
+    let cfg = StationConfig::load(a.station.config.as_deref(), &overrides)?;
     let stop = stop_flag()?;
     let dispatch = operator_log();
     let summary = tracing::dispatcher::with_default(&dispatch, || crate::watch::run(&cfg, a.once, stop))?;
@@ -540,8 +539,9 @@ fn run_status(a: StatusArgs) -> Result<()> {
 
 fn run_submit(a: SubmitArgs) -> Result<()> {
     use crate::watch::{Overrides, StationConfig};
-    let overrides = Overrides { inbox: a.inbox, outbox: a.outbox, settle_ms: a.settle_ms, ..Overrides::default() };
-    let mut cfg = StationConfig::load(a.config.as_deref(), &overrides)?;
+    let s = a.station;
+    let overrides = Overrides { inbox: s.inbox, outbox: s.outbox, settle_ms: s.settle_ms, ..Overrides::default() };
+    let mut cfg = StationConfig::load(s.config.as_deref(), &overrides)?;
     if a.partition.is_some() {
         cfg.slurm.partition = a.partition;
     }

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 use swatch::slurm::cluster::{self, LocalCluster};
 
-use crate::util::scratch;
+use crate::util::{scratch, tree_hash as tree};
 
 fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_swatch")
@@ -29,26 +29,6 @@ fn put_capture(dst: &Path) {
     for f in ["exemplar.exr", "probe.exr", "mask.png", "capture.toml"] {
         fs::copy(sample().join(f), dst.join(f)).unwrap();
     }
-}
-
-/// (relative path -> size, mtime, FNV hash of the bytes) of every file under `dir`.
-fn tree(dir: &Path) -> BTreeMap<String, (u64, u128, u64)> {
-    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<String, (u64, u128, u64)>) {
-        for e in fs::read_dir(dir).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(root, &p, out);
-            } else {
-                let h = fs::read(&p).unwrap().iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3));
-                let m = fs::metadata(&p).unwrap();
-                let t = m.modified().unwrap().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
-                out.insert(p.strip_prefix(root).unwrap().display().to_string(), (m.len(), t, h));
-            }
-        }
-    }
-    let mut out = BTreeMap::new();
-    walk(dir, dir, &mut out);
-    out
 }
 
 /// material.json without its timings (every `*_ms` key).
@@ -247,4 +227,23 @@ fn thirty_captures_through_slurm_survive_cancel_requeue_and_drain() {
     let jobs_after = fs::read_dir(outbox.join(".slurm")).unwrap().flatten().filter(|e| e.file_name().to_string_lossy().starts_with("job-")).count();
     assert_eq!(jobs_after, jobs_before + 1, "one array job for the three late captures");
     phase("watch --executor slurm");
+}
+
+#[test]
+fn submit_and_task_refuse_bad_input_with_a_message_naming_it() {
+    let root = scratch("slurm_bad_input");
+    let missing = root.join("no-inbox");
+    let o = std::process::Command::new(bin()).args(["submit", "--inbox"]).arg(&missing).arg("--outbox").arg(root.join("out")).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("no-inbox") && err.contains("not a folder"), "{err}");
+    assert!(!root.join("out").exists(), "nothing written for a refused submit");
+    // A task outside Slurm, and a manifest that is not one: exit 2, the file named.
+    let o = std::process::Command::new(bin()).args(["slurm-task", "--manifest", "x.json"]).env_remove("SLURM_ARRAY_TASK_ID").env_remove("SLURM_ARRAY_JOB_ID").env_remove("SLURM_JOB_ID").output().unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("SLURM_ARRAY_TASK_ID"));
+    let bad = root.join("batch-bad.json");
+    fs::write(&bad, "{\"schema\": \"other/1\"}").unwrap();
+    let o = std::process::Command::new(bin()).args(["slurm-task", "--manifest"]).arg(&bad).env("SLURM_ARRAY_JOB_ID", "5").env("SLURM_ARRAY_TASK_ID", "0").output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.code() == Some(2) && err.contains("batch-bad.json") && err.contains("not a batch manifest"), "{err}");
 }

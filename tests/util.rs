@@ -153,3 +153,25 @@ pub fn write_huge_jpeg(src: &Path, dst: &Path, width: u16, height: u16) {
     }
     std::fs::write(dst, bytes).unwrap();
 }
+
+/// (relative path -> size, mtime in ns, FNV-1a hash of the bytes) of every file under `dir`:
+/// equal before and after means the folder was not touched.
+pub fn tree_hash(dir: &Path) -> std::collections::BTreeMap<String, (u64, u128, u64)> {
+    fn walk(root: &Path, dir: &Path, out: &mut std::collections::BTreeMap<String, (u64, u128, u64)>) {
+        for e in std::fs::read_dir(dir).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                let bytes = std::fs::read(&p).unwrap();
+                let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3));
+                let m = std::fs::metadata(&p).unwrap();
+                let mtime = m.modified().unwrap().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
+                out.insert(p.strip_prefix(root).unwrap().display().to_string(), (m.len(), mtime, h));
+            }
+        }
+    }
+    let mut out = std::collections::BTreeMap::new();
+    walk(dir, dir, &mut out);
+    out
+}

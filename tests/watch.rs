@@ -2,9 +2,8 @@
 //! tethering export or an operator delivers them, kill -9 and restart, two daemons on one
 //! inbox, `--once`, `swatch status`, a strict configuration.
 
-use crate::util::scratch;
+use crate::util::{scratch, tree_hash};
 use serde_json::Value;
-use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -113,26 +112,6 @@ fn wait_exit(child: &mut Child, timeout: Duration) -> std::process::ExitStatus {
 }
 
 /// Every file under `dir` with its size, mtime and a content hash.
-fn tree_hash(dir: &Path) -> BTreeMap<String, (u64, u128, u64)> {
-    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<String, (u64, u128, u64)>) {
-        for e in fs::read_dir(dir).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(root, &p, out);
-            } else {
-                let bytes = fs::read(&p).unwrap();
-                let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3));
-                let m = fs::metadata(&p).unwrap();
-                let mtime = m.modified().unwrap().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
-                out.insert(p.strip_prefix(root).unwrap().display().to_string(), (m.len(), mtime, h));
-            }
-        }
-    }
-    let mut out = BTreeMap::new();
-    walk(dir, dir, &mut out);
-    out
-}
-
 /// No staging or set-aside folder in the outbox, no claim left.
 fn outbox_clean(outbox: &Path) {
     for e in fs::read_dir(outbox).unwrap().flatten() {

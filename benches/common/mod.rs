@@ -1,5 +1,5 @@
-//! What the benchmarks share: a child's peak resident memory, polled from /proc, and the
-//! `WxH` size argument. Each bench includes this module and uses a part of it.
+//! What the benchmarks share: a child's peak resident memory, polled from /proc, the
+//! `WxH` size argument and an inbox of sample-capture copies. Each bench includes this module and uses a part of it.
 #![allow(dead_code)]
 
 use std::process::{Child, ExitStatus};
@@ -32,4 +32,18 @@ pub fn size_arg(default: (usize, usize)) -> (usize, usize) {
         .skip(1)
         .find_map(|a| a.split_once('x').and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?))))
         .unwrap_or(default)
+}
+
+/// `root/inbox` holding `n` copies of tests/data/sample_capture named `c000`, `c001`, ...
+pub fn sample_inbox(root: &std::path::Path, n: usize) -> std::path::PathBuf {
+    let sample = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sample_capture");
+    let inbox = root.join("inbox");
+    for i in 0..n {
+        let dir = inbox.join(format!("c{i:03}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        for f in ["exemplar.exr", "probe.exr", "mask.png", "capture.toml"] {
+            std::fs::copy(sample.join(f), dir.join(f)).unwrap();
+        }
+    }
+    inbox
 }

@@ -25,7 +25,7 @@ pub fn slurm_status(outbox: &Path, entries: &[Entry]) -> String {
         running
     ));
     let mut rows: Vec<_> = view.queued.iter().collect();
-    rows.sort_by(|a, b| (a.1.task.job, a.1.task.task).cmp(&(b.1.task.job, b.1.task.task)));
+    rows.sort_by_key(|r| (r.1.task.job, r.1.task.task));
     for ((name, version), t) in rows {
         let last = entries.iter().rev().find(|e| &e.capture == name && &e.version == version);
         let journal = match last {

@@ -33,7 +33,7 @@ pub const STOPPED_EXIT: i32 = 143;
 /// Runs the task this process is; returns its exit status.
 pub fn run(manifest_path: &Path, stop: Arc<AtomicBool>) -> Result<i32> {
     let me = Owner::this();
-    let Some(task) = me.slurm.clone().or_else(|| SlurmTask::from_env()) else {
+    let Some(task) = me.slurm.clone().or_else(SlurmTask::from_env) else {
         return Err(Error::Usage("swatch slurm-task runs inside a Slurm array task (SLURM_ARRAY_TASK_ID is not set)".into()));
     };
     let m = read_manifest(manifest_path)?;

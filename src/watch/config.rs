@@ -209,3 +209,24 @@ impl StationConfig {
     }
 }
 
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_slurm_table_is_read_strictly() {
+        let p = Path::new("station.toml");
+        let c = StationConfig::parse("executor = \"slurm\"\n[slurm]\npartition = \"night\"\nmax_parallel = 4\nsbatch_args = [\"--time=00:30:00\"]\n", p).unwrap();
+        assert_eq!(c.executor, Executor::Slurm);
+        assert_eq!(c.slurm.partition.as_deref(), Some("night"));
+        assert_eq!(c.slurm.max_parallel, Some(4));
+        assert_eq!(c.slurm.sbatch_args, vec!["--time=00:30:00".to_string()]);
+        assert_eq!(c.slurm.poll_s, 30, "unset keys keep their defaults");
+        let e = StationConfig::parse("[slurm]\npartiton = \"night\"\n", p).unwrap_err().to_string();
+        assert!(e.contains("partiton") && e.contains("station.toml"), "{e}");
+        let e = StationConfig::parse("[slurm]\nmax_parallel = 0\n", p).unwrap_err().to_string();
+        assert!(e.contains("max_parallel"), "{e}");
+        assert_eq!(StationConfig::parse("", p).unwrap().executor, Executor::Local);
+    }
+}
