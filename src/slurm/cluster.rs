@@ -182,5 +182,6 @@ impl Drop for LocalCluster {
                 let _ = Command::new("kill").arg("-KILL").arg(pid.to_string()).status();
             }
         }
+        let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
