@@ -31,9 +31,11 @@ pub mod material;
 pub mod export;
 pub mod package;
 pub mod process;
+pub mod owner;
 pub mod watch;
 pub mod report;
 pub mod progress;
+pub mod slurm;
 pub mod cli;
 
 pub use error::{Error, Result};

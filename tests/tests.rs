@@ -16,5 +16,6 @@ mod probe;
 mod process;
 mod render;
 mod report;
+mod slurm;
 mod mesostructure;
 mod watch;
