@@ -261,32 +261,79 @@ pub fn staging_dir(dest: &Path) -> PathBuf {
     dest.with_file_name(crate::owner::staging_name(&name))
 }
 
-/// Writes a package: `write` fills the staging folder; it is then renamed onto `dest`
-/// (replacing an older package there). On failure the staging folder is removed and `dest`
-/// is left as it was.
+/// Writes a package: `write` fills the staging folder, whose files and folders are then
+/// flushed to disk (fsync), and it takes the place of `dest` in one step: `renameat2` with
+/// `RENAME_EXCHANGE` swaps it with an older package there, so a reader sees the old package or
+/// the new one, never neither; the old one, left at the staging name, is removed after. Where
+/// the file system cannot exchange (EINVAL, ENOSYS: some network file systems), the old package
+/// is renamed aside first and put back if the new one cannot take its place. The outbox folder
+/// is flushed after the rename, so a `done` journalled after this returns survives a power
+/// cut. On failure the staging folder is removed and `dest` is left as it was.
 pub fn write_package(dest: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let parent = dest.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, "creating the output folder", e))?;
     let stage = staging_dir(dest);
     let _ = std::fs::remove_dir_all(&stage);
     std::fs::create_dir_all(&stage).map_err(|e| Error::io(&stage, "creating the staging folder", e))?;
-    let result = write(&stage).and_then(|()| {
+    let result = write(&stage).and_then(|()| sync_tree(&stage)).and_then(|()| {
         if dest.exists() {
-            let old = dest.with_file_name(crate::owner::set_aside_name(
-                &dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-            ));
-            std::fs::rename(dest, &old).map_err(|e| Error::io(dest, "moving the previous package aside", e))?;
-            std::fs::rename(&stage, dest).map_err(|e| Error::io(dest, "renaming the package into place", e))?;
-            let _ = std::fs::remove_dir_all(&old);
-            Ok(())
+            replace(&stage, dest)
         } else {
             std::fs::rename(&stage, dest).map_err(|e| Error::io(dest, "renaming the package into place", e))
         }
     });
     if result.is_err() {
         let _ = std::fs::remove_dir_all(&stage);
+        return result;
     }
-    result
+    sync_dir(parent)
+}
+
+/// Puts the complete package `stage` in the place of the package `dest` (see [`write_package`]).
+fn replace(stage: &Path, dest: &Path) -> Result<()> {
+    use rustix::fs::{renameat_with, RenameFlags, CWD};
+    match renameat_with(CWD, stage, CWD, dest, RenameFlags::EXCHANGE) {
+        Ok(()) => {
+            // `stage` now holds the previous package.
+            let _ = std::fs::remove_dir_all(stage);
+            Ok(())
+        }
+        Err(e) if e == rustix::io::Errno::INVAL || e == rustix::io::Errno::NOSYS || e == rustix::io::Errno::OPNOTSUPP => {
+            let old = dest.with_file_name(crate::owner::set_aside_name(
+                &dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+            ));
+            std::fs::rename(dest, &old).map_err(|e| Error::io(dest, "moving the previous package aside", e))?;
+            if let Err(e) = std::fs::rename(stage, dest) {
+                // Put the previous package back rather than leave no package.
+                let _ = std::fs::rename(&old, dest);
+                return Err(Error::io(dest, "renaming the package into place", e));
+            }
+            let _ = std::fs::remove_dir_all(&old);
+            Ok(())
+        }
+        Err(e) => Err(Error::io(dest, "exchanging the new package with the previous one", e.into())),
+    }
+}
+
+/// Flushes every file under `dir`, the folders below it and `dir` itself to disk.
+fn sync_tree(dir: &Path) -> Result<()> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, "listing the staged package", e))?;
+    for entry in entries {
+        let entry = entry.map_err(|e| Error::io(dir, "listing the staged package", e))?;
+        let path = entry.path();
+        let kind = entry.file_type().map_err(|e| Error::io(&path, "reading the file type", e))?;
+        if kind.is_dir() {
+            sync_tree(&path)?;
+        } else if kind.is_file() {
+            std::fs::File::open(&path).and_then(|f| f.sync_all()).map_err(|e| Error::io(&path, "flushing to disk", e))?;
+        }
+    }
+    sync_dir(dir)
+}
+
+/// Flushes the folder `dir` (its entries: names renamed or created in it) to disk.
+fn sync_dir(dir: &Path) -> Result<()> {
+    std::fs::File::open(dir).and_then(|f| f.sync_all()).map_err(|e| Error::io(dir, "flushing the folder to disk", e))
 }
 
 /// Writes `material.json` into `dir`.

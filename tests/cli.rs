@@ -393,3 +393,44 @@ fn poison_headers_give_a_clear_error_from_process_and_estimate_not_an_abort() {
     }
     assert!(!dir.join("pkg").exists());
 }
+
+/// A package replaced 200 times while a reader keeps opening its material.json: the reader
+/// finds one every time (the new package is exchanged with the old in one rename), the last
+/// write wins, and nothing is left beside the package (no staging folder, no set-aside one).
+#[test]
+fn a_package_being_replaced_is_never_absent() {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    let root = scratch("package-replaced");
+    std::fs::create_dir_all(&root).expect("scratch");
+    let dest = root.join("capture");
+    let write = |k: usize| {
+        swatch::package::write_package(&dest, |dir| {
+            let path = dir.join("material.json");
+            std::fs::write(&path, format!("{{\"write\": {k}}}\n")).map_err(|e| swatch::error::Error::io(&path, "writing", e))
+        })
+        .expect("package written")
+    };
+    write(0);
+    let (stop, reads, missing) = (AtomicBool::new(false), AtomicUsize::new(0), AtomicUsize::new(0));
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            while !stop.load(Ordering::Relaxed) {
+                if std::fs::read_to_string(dest.join("material.json")).is_err() {
+                    missing.fetch_add(1, Ordering::Relaxed);
+                }
+                reads.fetch_add(1, Ordering::Relaxed);
+            }
+        });
+        for k in 1..=200 {
+            write(k);
+        }
+        stop.store(true, Ordering::Relaxed);
+    });
+    let (reads, missing) = (reads.into_inner(), missing.into_inner());
+    println!("{reads} reads while replacing, {missing} found no package");
+    assert!(reads > 0);
+    assert_eq!(missing, 0, "the package was absent in {missing} of {reads} reads");
+    assert_eq!(std::fs::read_to_string(dest.join("material.json")).expect("last package"), "{\"write\": 200}\n");
+    let left: Vec<String> = std::fs::read_dir(&root).expect("root").flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(left, vec!["capture".to_string()], "left beside the package");
+}
