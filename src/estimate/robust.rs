@@ -548,12 +548,12 @@ impl Departures {
 /// noise levels along the departure and mostly along it (its remainder smaller than that part).
 pub fn departure_classes(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, k: f32, pixels: &[[f32; 3]]) -> Vec<u8> {
     let (t, tree) = colour_surface(cloud, samples, theta);
-    pixels.iter().map(|&c| departure_class(cloud, samples, theta, k, &t, &tree, t_of(c, cloud.eps))).collect()
+    let all = Departures { terms: Terms { shadowing: true, interreflection: true }, ..Departures::new(cloud, samples, [theta.x, theta.y, theta.z]) };
+    pixels.iter().map(|&c| departure_class(cloud, &all, k, &t, &tree, t_of(c, cloud.eps))).collect()
 }
 
-fn departure_class(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, k: f32, t: &[[f32; 3]], tree: &KdTree3, p: [f32; 3]) -> u8 {
-    let rho_d = [theta.x, theta.y, theta.z];
-    let all = Departures { terms: Terms { shadowing: true, interreflection: true }, ..Departures::new(cloud, samples, rho_d) };
+/// [`departure_classes`] of one colour `p` (sqrt space) against the colour surface `t`.
+fn departure_class(cloud: &PhotoCloud, all: &Departures, k: f32, t: &[[f32; 3]], tree: &KdTree3, p: [f32; 3]) -> u8 {
     let j = tree.nearest_one::<SquaredEuclidean>(&p).item as usize;
     let ts = Vec3::from(t[j]);
     let e = Vec3::from(p) - ts;
