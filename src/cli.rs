@@ -50,6 +50,9 @@ pub enum Command {
     /// One array task of a `swatch submit` job (run by Slurm, not by hand).
     #[command(hide = true)]
     SlurmTask(SlurmTaskArgs),
+    /// One job of `swatch watch` in its own process (run by the daemon, not by hand).
+    #[command(hide = true)]
+    Job(crate::watch::child::JobArgs),
 }
 
 /// `swatch submit`.
@@ -261,6 +264,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Status(a) => run_status(a),
         Command::Submit(a) => run_submit(a),
         Command::SlurmTask(a) => run_slurm_task(a),
+        Command::Job(a) => run_job_child(a),
     }
 }
 
@@ -514,12 +518,37 @@ fn run_watch(a: WatchArgs) -> Result<()> {
     let progress = if a.once { crate::progress::bar(0, "captures") } else { indicatif::ProgressBar::hidden() };
     let dispatch = operator_log_above(&progress);
     let summary = tracing::dispatcher::with_default(&dispatch, || crate::watch::daemon::run_with_progress(&cfg, a.once, stop, &progress))?;
+    let mut problems = Vec::new();
     if a.once && summary.failed > 0 {
-        return Err(Error::Usage(format!(
+        problems.push(format!(
             "{} of {} captures failed (see error.json in their outbox folders)",
             summary.failed,
             summary.failed + summary.done
-        )));
+        ));
+    }
+    if !summary.unwritten.is_empty() {
+        problems.push(format!("the outbox could not be written for {}: {}", summary.unwritten.len(), summary.unwritten.join("; ")));
+    }
+    if a.once && !summary.refused.is_empty() {
+        problems.push(format!("not processed for their names: {}", summary.refused.join("; ")));
+    }
+    if problems.is_empty() {
+        Ok(())
+    } else {
+        Err(Error::Usage(problems.join("; ")))
+    }
+}
+
+/// `swatch job`: its log lines plain on stderr for the daemon to read back (level first, no
+/// time: the daemon stamps them), its report on stdout.
+fn run_job_child(a: crate::watch::child::JobArgs) -> Result<()> {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let dispatch = tracing::Dispatch::new(
+        tracing_subscriber::fmt().with_env_filter(filter).with_ansi(false).without_time().with_target(false).with_writer(std::io::stderr).finish(),
+    );
+    let code = tracing::dispatcher::with_default(&dispatch, || crate::watch::child::child_main(&a));
+    if code != 0 {
+        std::process::exit(code);
     }
     Ok(())
 }

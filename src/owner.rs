@@ -86,14 +86,38 @@ pub fn hostname() -> String {
         .unwrap_or_else(|| "localhost".into())
 }
 
-/// The staging folder name for package `name` written by this process: `.NAME.staging-TAG`.
+/// Longest capture name the station's own file names (claims, staging folders) carry whole.
+pub const NAME_PART_MAX: usize = 120;
+
+/// Bytes of a longer name kept in front of its hash.
+const NAME_PART_KEPT: usize = 100;
+
+/// `name` as it appears in the station's own file names: whole when at most
+/// [`NAME_PART_MAX`] bytes and free of `~`; else its first 100 bytes, `~` and a 64-bit FNV-1a
+/// hash of the whole name (16 hex digits). So `.NAME.staging-TAG` (a tag is at most about 110
+/// bytes) and `NAME.ATTEMPT.claim` stay under NAME_MAX (255 bytes) for any folder name, and two
+/// names share a part only if a shortened one's hash collides.
+pub fn name_part(name: &str) -> String {
+    if name.len() <= NAME_PART_MAX && !name.contains('~') {
+        return name.to_string();
+    }
+    let mut cut = NAME_PART_KEPT.min(name.len());
+    while !name.is_char_boundary(cut) {
+        cut -= 1;
+    }
+    let hash = name.bytes().fold(0xcbf2_9ce4_8422_2325_u64, |h, b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3));
+    format!("{}~{hash:016x}", &name[..cut])
+}
+
+/// The staging folder name for package `name` written by this process: `.NAME.staging-TAG`
+/// (NAME: [`name_part`]).
 pub fn staging_name(name: &str) -> String {
-    format!(".{name}.staging-{}", Owner::this().tag())
+    format!(".{}.staging-{}", name_part(name), Owner::this().tag())
 }
 
 /// The name an older package is moved to while its replacement is renamed in: `.NAME.old-TAG`.
 pub fn set_aside_name(name: &str) -> String {
-    format!(".{name}.old-{}", Owner::this().tag())
+    format!(".{}.old-{}", name_part(name), Owner::this().tag())
 }
 
 /// The writer of a `.NAME.staging-TAG` / `.NAME.old-TAG` folder.
@@ -121,5 +145,25 @@ mod tests {
         assert_eq!(staging_owner("cap.staging-1", "x"), None);
         assert_eq!(staging_owner(".cap.staging-1@h@slurm12", "x"), None);
         assert_eq!(staging_owner(".cap.staging-x@h", "x"), None);
+    }
+
+    #[test]
+    fn long_names_and_tildes_are_shortened_to_a_hashed_part_that_fits_name_max() {
+        assert_eq!(name_part("cap_01"), "cap_01");
+        let long = "é".repeat(127); // 254 bytes, a two-byte character at the cut
+        let p = name_part(&long);
+        assert!(p.len() <= NAME_PART_KEPT + 17 && p.starts_with("éé"), "{p}");
+        // FNV-1a of the bytes, computed the slow way.
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in long.as_bytes() {
+            h ^= u64::from(*b);
+            h = h.wrapping_mul(0x100_0000_01b3);
+        }
+        assert!(p.ends_with(&format!("~{h:016x}")), "{p}");
+        assert_ne!(name_part(&format!("{long}x")), name_part(&format!("{long}y")), "names differing after the cut");
+        assert_ne!(name_part("a~b"), "a~b", "a name with ~ never equals a shortened part");
+        let tag = Owner { pid: u32::MAX, host: "h".repeat(64), slurm: Some(SlurmTask { job: u64::MAX, task: u64::MAX }) }.tag();
+        assert!(format!(".{p}.staging-{tag}").len() <= 255);
+        assert_eq!(staging_owner(&format!(".{p}.staging-{tag}"), "x").map(|o| o.pid), Some(u32::MAX));
     }
 }

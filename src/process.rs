@@ -111,6 +111,15 @@ pub struct ProcessFailure {
     pub error: Error,
 }
 
+impl ProcessFailure {
+    /// Whether a file of the package (in the outbox, not the capture) could not be written:
+    /// a full disk, an I/O error, no permission, a name too long. Not the capture's fault, so
+    /// worth trying again, and never a reason for error.json.
+    pub fn is_outbox_write(&self) -> bool {
+        self.stage == "write" && matches!(self.error, Error::Io { .. })
+    }
+}
+
 /// Attaches a stage name to an error.
 trait Stage<T> {
     fn stage(self, stage: &'static str) -> std::result::Result<T, ProcessFailure>;
@@ -140,16 +149,22 @@ pub fn process_capture(capture_dir: &Path, dest: &Path, settings: &ProcessSettin
     let name = capture_name(capture_dir);
     match run(capture_dir, dest, &name, settings) {
         Ok(report) => Ok(report),
-        Err(failure) => {
-            // The error.json write failing too is reported with the original failure.
-            if let Err(e) = write_error(dest, &name, &failure) {
-                return Err(ProcessFailure {
-                    stage: failure.stage,
-                    error: Error::Usage(format!("{} (and error.json could not be written: {e})", failure.error)),
-                });
-            }
-            Err(failure)
-        }
+        // The outbox's fault, not the capture's: no error.json over the package there.
+        Err(failure) if failure.is_outbox_write() => Err(failure),
+        Err(failure) => match write_error(dest, &name, &failure) {
+            Ok(()) => Err(failure),
+            // error.json cannot be written either: the outbox's fault again, reported as such
+            // (the capture's own failure is in the message).
+            Err(Error::Io { path, source, .. }) => Err(ProcessFailure {
+                stage: "write",
+                error: Error::Io { path, what: "writing error.json (the capture failed too; see the log)", source },
+            })
+            .inspect_err(|_| tracing::warn!(capture = %name, "{failure}")),
+            Err(e) => Err(ProcessFailure {
+                stage: failure.stage,
+                error: Error::Usage(format!("{} (and error.json could not be written: {e})", failure.error)),
+            }),
+        },
     }
 }
 

@@ -20,10 +20,8 @@ use tracing::{info, warn};
 use super::manifest::read_manifest;
 use super::Squeue;
 use crate::error::{Error, Result};
-use crate::estimate::{self, EstimatorSettings};
 use crate::owner::{Owner, SlurmTask};
-use crate::process::ProcessSettings;
-use crate::watch::job::{self, JobContext, Outcome};
+use crate::watch::job::{self, JobContext, Outcome, Runner};
 use crate::watch::journal::Journal;
 use crate::watch::scan::Snapshot;
 
@@ -51,15 +49,13 @@ pub fn run(manifest_path: &Path, stop: Arc<AtomicBool>) -> Result<i32> {
     }
     let queue = Squeue::default();
     job::remove_stale_staging(&m.outbox, &me, &queue, Some(&entry.name));
+    // The task is a process of its own under Slurm's limits: the work runs here.
     let ctx = JobContext {
         outbox: m.outbox.clone(),
         journal: Journal::per_host(&m.outbox),
-        settings: ProcessSettings {
-            estimator: EstimatorSettings::preset(estimate::Method::Robust, m.speed),
-            response: m.response.clone(),
-            ..ProcessSettings::default()
-        },
+        runner: Runner::Here(crate::watch::child::settings(m.speed, m.response.clone())),
         me: me.clone(),
+        abandon: Arc::new(AtomicBool::new(false)),
     };
     let ready = entry.ready();
     let dispatch = tracing::dispatcher::get_default(|d| d.clone());
@@ -81,7 +77,11 @@ pub fn run(manifest_path: &Path, stop: Arc<AtomicBool>) -> Result<i32> {
     let outcome = worker.join().map_err(|_| Error::Usage("the task's worker thread panicked".into()))?;
     info!(capture = %entry.name, outcome = ?outcome, "task finished");
     Ok(match outcome {
-        Outcome::Done | Outcome::AlreadyFinished | Outcome::Busy => 0,
+        Outcome::Done | Outcome::AlreadyFinished | Outcome::Busy | Outcome::Abandoned => 0,
         Outcome::Failed => 1,
+        Outcome::Unwritten(why) => {
+            warn!(capture = %entry.name, "the outbox could not be written: {why}");
+            2
+        }
     })
 }

@@ -1,8 +1,12 @@
 //! Claims on capture versions, safe across hosts sharing an outbox over NFS.
 //!
-//! A claim is a file `OUTBOX/.claims/<name>-<version>.<attempt>.claim` created with O_EXCL
+//! A claim is a file `OUTBOX/.claims/<name>.<attempt>.claim` created with O_EXCL
 //! (`create_new`; atomic on NFSv3 and later, unlike `flock`, which is not trusted across
-//! hosts), holding the writer's tag (`crate::owner`) and the time. The holder also keeps an
+//! hosts), holding the writer's tag (`crate::owner`), the time and the version worked on. It is
+//! per capture *name*, whatever the version: two versions of one capture never race on
+//! `OUTBOX/<name>/`. `<name>` is `owner::name_part` (long names and names with `~` shortened to
+//! fit NAME_MAX). Claims of older outboxes (`<name>-<version>.<attempt>.claim`) are removed by
+//! [`remove_dead`] once their holder is dead. The holder also keeps an
 //! `flock` on it, which tells a process on the *same* host whether the holder still runs. A
 //! claim whose holder is dead is taken over by creating the next attempt, again with O_EXCL,
 //! so of two processes that both judge attempt N dead exactly one gets N+1. Whether a holder
@@ -104,7 +108,7 @@ pub enum Claimed {
     Busy(String),
 }
 
-/// Attempt numbers of the claims on `prefix` (`<name>-<version>.`) in `dir`, ascending.
+/// Attempt numbers of the claims on `prefix` (`<name>.`) in `dir`, ascending.
 fn attempts(dir: &Path, prefix: &str) -> Result<Vec<u64>> {
     let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, "listing the claims", e))?;
     let mut out: Vec<u64> = entries
@@ -153,9 +157,9 @@ fn holder_of(path: &Path, me: &Owner, queue: &dyn TaskQueue) -> (Holder, String)
     }
 }
 
-/// Claims `name` at `version` in the claims folder `dir` for `me`.
+/// Claims the capture `name` (to work on `version`) in the claims folder `dir` for `me`.
 pub fn claim(dir: &Path, name: &str, version: &str, me: &Owner, queue: &dyn TaskQueue) -> Result<Claimed> {
-    let prefix = format!("{name}-{version}.");
+    let prefix = format!("{}.", crate::owner::name_part(name));
     for _ in 0..16 {
         let existing = attempts(dir, &prefix)?;
         let next = match existing.last() {
@@ -170,7 +174,7 @@ pub fn claim(dir: &Path, name: &str, version: &str, me: &Owner, queue: &dyn Task
             Ok(mut f) => {
                 let _ = f.try_lock();
                 let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-                writeln!(f, "{} {}", me.tag(), now.as_millis())
+                writeln!(f, "{} {} {version}", me.tag(), now.as_millis())
                     .and_then(|()| f.sync_data())
                     .map_err(|e| Error::io(&path, "writing the claim", e))?;
                 for n in existing {
@@ -183,6 +187,21 @@ pub fn claim(dir: &Path, name: &str, version: &str, me: &Owner, queue: &dyn Task
         }
     }
     Ok(Claimed::Busy("contended".into()))
+}
+
+/// Removes the claims in `dir` whose holder is dead (at start-up: claims of processes killed
+/// meanwhile, and of older outboxes, whose names no holder looks for any more); returns how
+/// many.
+pub fn remove_dead(dir: &Path, me: &Owner, queue: &dyn TaskQueue) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else { return 0 };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let path = e.path();
+        if path.extension().is_some_and(|x| x == "claim") && holder_of(&path, me, queue).0 == Holder::Dead && std::fs::remove_file(&path).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
 }
 
 #[cfg(test)]
@@ -210,29 +229,42 @@ mod tests {
         let Claimed::Taken(c) = claim(&dir, "cap", "v1", &me, &NoScheduler).unwrap() else { panic!("first claim") };
         // The same process asking again (another worker thread): the flock is held, so busy.
         assert!(matches!(claim(&dir, "cap", "v1", &me, &NoScheduler).unwrap(), Claimed::Busy(_)));
-        // Another version is independent.
-        assert!(matches!(claim(&dir, "cap", "v2", &me, &NoScheduler).unwrap(), Claimed::Taken(_)));
+        // Another version of the same capture waits too: one name, one holder.
+        assert!(matches!(claim(&dir, "cap", "v2", &me, &NoScheduler).unwrap(), Claimed::Busy(_)));
+        // Another capture is independent.
+        assert!(matches!(claim(&dir, "cap2", "v1", &me, &NoScheduler).unwrap(), Claimed::Taken(_)));
+        assert!(std::fs::read_to_string(c.path()).unwrap().trim_end().ends_with(" v1"), "the version is in the claim");
         c.release();
         // A claim left by a dead process of this host: taken over as attempt 1.
-        std::fs::write(dir.join("cap-v1.0.claim"), "999999999@nohost-here 0\n").unwrap();
+        std::fs::write(dir.join("cap.0.claim"), "999999999@nohost-here 0\n").unwrap();
         let other = Owner { host: "nohost-here".into(), ..me.clone() };
         assert_eq!(judge(&Owner { pid: 999_999_999, ..other.clone() }, &other, &NoScheduler), Holder::Dead);
         // From this host's point of view a claim of another host without Slurm stays alive.
         assert!(matches!(claim(&dir, "cap", "v1", &me, &NoScheduler).unwrap(), Claimed::Busy(_)));
         let Claimed::Taken(c) = claim(&dir, "cap", "v1", &other, &NoScheduler).unwrap() else { panic!("takeover") };
-        assert!(c.path().ends_with("cap-v1.1.claim"));
-        assert!(!dir.join("cap-v1.0.claim").exists(), "the dead attempt is cleared");
+        assert!(c.path().ends_with("cap.1.claim"));
+        assert!(!dir.join("cap.0.claim").exists(), "the dead attempt is cleared");
+        drop(c);
+        // An old outbox's claim of a dead process is swept; a live one (ours, flocked) stays.
+        let Claimed::Taken(live) = claim(&dir, "cap3", "v", &me, &NoScheduler).unwrap() else { panic!("cap3") };
+        std::fs::write(dir.join("old-0123456789abcdef.0.claim"), "4000000000 0\n").unwrap();
+        assert_eq!(remove_dead(&dir, &me, &NoScheduler), 1 + 1, "the old claim and cap2's, dropped unreleased");
+        assert!(live.path().exists() && !dir.join("old-0123456789abcdef.0.claim").exists());
+        // A name too long for a claim file whole gets a shortened one.
+        let long = "n".repeat(250);
+        let Claimed::Taken(l) = claim(&dir, &long, "v", &me, &NoScheduler).unwrap() else { panic!("long name") };
+        assert!(l.path().file_name().unwrap().len() < 255);
     }
 
     #[test]
     fn slurm_holders_are_judged_by_the_scheduler_and_by_task_identity() {
         let dir = tmp("slurm");
         let me = Owner { pid: 1, host: "node-a".into(), slurm: Some(SlurmTask { job: 7, task: 3 }) };
-        std::fs::write(dir.join("cap-v.4.claim"), "555@node-b@slurm8_1 0\n").unwrap();
+        std::fs::write(dir.join("cap.4.claim"), "555@node-b@slurm8_1 0\n").unwrap();
         assert!(matches!(claim(&dir, "cap", "v", &me, &Fixed(TaskLiveness::Running)).unwrap(), Claimed::Busy(_)));
         assert!(matches!(claim(&dir, "cap", "v", &me, &Fixed(TaskLiveness::Unknown)).unwrap(), Claimed::Busy(_)));
         let Claimed::Taken(c) = claim(&dir, "cap", "v", &me, &Fixed(TaskLiveness::NotRunning)).unwrap() else { panic!() };
-        assert!(c.path().ends_with("cap-v.5.claim"));
+        assert!(c.path().ends_with("cap.5.claim"));
         drop(c);
         // The same array task run again (requeued) on another node takes its own claim over.
         let rerun = Owner { pid: 2, host: "node-c".into(), slurm: me.slurm.clone() };

@@ -71,6 +71,8 @@ struct StationFile {
     response: Option<PathBuf>,
     executor: Option<Executor>,
     slurm: Option<SlurmOptions>,
+    job_timeout_s: Option<u64>,
+    job_memory_mb: Option<u64>,
 }
 
 /// The resolved station configuration.
@@ -99,6 +101,10 @@ pub struct StationConfig {
     pub executor: Executor,
     /// The Slurm executor's settings.
     pub slurm: SlurmOptions,
+    /// A local job's child process is killed after this many seconds (stage `timeout`).
+    pub job_timeout_s: u64,
+    /// Address space (RLIMIT_AS) of a local job's child process, MiB; 0: no limit.
+    pub job_memory_mb: u64,
 }
 
 impl Default for StationConfig {
@@ -115,6 +121,8 @@ impl Default for StationConfig {
             response: None,
             executor: Executor::Local,
             slurm: SlurmOptions::default(),
+            job_timeout_s: 3600,
+            job_memory_mb: 16384,
         }
     }
 }
@@ -155,6 +163,8 @@ impl StationConfig {
             response: file.response,
             executor: file.executor.unwrap_or(d.executor),
             slurm: file.slurm.unwrap_or(d.slurm),
+            job_timeout_s: file.job_timeout_s.unwrap_or(d.job_timeout_s),
+            job_memory_mb: file.job_memory_mb.unwrap_or(d.job_memory_mb),
         };
         c.validate().map_err(|m| Error::invalid(path, m))?;
         Ok(c)
@@ -202,6 +212,12 @@ impl StationConfig {
         if self.slurm.max_parallel == Some(0) {
             return Err("slurm.max_parallel must be at least 1".into());
         }
+        if self.job_timeout_s == 0 {
+            return Err("job_timeout_s must be at least 1".into());
+        }
+        if self.job_memory_mb != 0 && self.job_memory_mb < 256 {
+            return Err(format!("job_memory_mb must be 0 (no limit) or at least 256, got {}", self.job_memory_mb));
+        }
         if self.slurm.poll_s == 0 {
             return Err("slurm.poll_s must be at least 1 (squeue is asked at most this often)".into());
         }
@@ -228,5 +244,13 @@ mod tests {
         let e = StationConfig::parse("[slurm]\nmax_parallel = 0\n", p).unwrap_err().to_string();
         assert!(e.contains("max_parallel"), "{e}");
         assert_eq!(StationConfig::parse("", p).unwrap().executor, Executor::Local);
+        let c = StationConfig::parse("job_timeout_s = 90\njob_memory_mb = 2048\n", p).unwrap();
+        assert_eq!((c.job_timeout_s, c.job_memory_mb), (90, 2048));
+        let d = StationConfig::parse("", p).unwrap();
+        assert_eq!((d.job_timeout_s, d.job_memory_mb), (3600, 16384), "the documented defaults");
+        let e = StationConfig::parse("job_timeout_s = 0\n", p).unwrap_err().to_string();
+        assert!(e.contains("job_timeout_s"), "{e}");
+        let e = StationConfig::parse("job_memory_mb = 10\n", p).unwrap_err().to_string();
+        assert!(e.contains("job_memory_mb"), "{e}");
     }
 }

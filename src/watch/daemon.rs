@@ -3,9 +3,21 @@
 //! bounded channel, claims each capture version with an exclusive lock so that daemons
 //! sharing an inbox never process it twice, and journals every step.
 //!
-//! - Claim: `OUTBOX/.claims/<name>-<version>.<attempt>.claim`, created with O_EXCL and
-//!   flocked (`claim`): a dead holder's claim is taken over by the next one to try. Under the
-//!   claim the journal is read again: a version journalled done or failed is skipped.
+//! - Claim: `OUTBOX/.claims/<name>.<attempt>.claim`, created with O_EXCL and flocked
+//!   (`claim`), one per capture name whatever its version: a dead holder's claim is taken over
+//!   by the next one to try. Under the claim the journal is read again: a version journalled
+//!   done or failed is skipped.
+//! - Isolation: each job's work runs in a child process (`child`) under `job_timeout_s` and
+//!   `job_memory_mb`; a child that dies or hangs ends that job alone, and a version whose
+//!   child crashed or timed out twice gets error.json (stage `crashed` or `timeout`).
+//! - Transient errors: when the outbox cannot be written (full disk, I/O error, permissions,
+//!   a name too long), nothing final is journalled and no error.json is written; the job is
+//!   tried again after 1, 2, 4, ... s (at most [`RETRY_MAX`]), logged each time. With `--once`
+//!   a capture is given up after [`ONCE_TRIES`] tries and the run ends with what could not
+//!   be written ([`RunSummary::unwritten`]).
+//! - Names: folders of the inbox whose name begins with a dot or is not UTF-8, and captures
+//!   named like the station's own files ([`RESERVED_NAMES`]), are not processed; each is
+//!   logged once (no error.json: it would take the station's file's place).
 //! - Restart: versions journalled done/failed are skipped; one journalled claimed only (the
 //!   daemon died) is processed again; staging folders `.NAME.staging-TAG` and
 //!   `.NAME.old-TAG` (`crate::owner`) whose writer is not running are removed at startup.
@@ -26,13 +38,13 @@ use crossbeam_channel::{bounded, unbounded, Receiver, Select, Sender, TrySendErr
 use notify::{RecursiveMode, Watcher};
 use tracing::{debug, info, warn};
 
-use super::claim::NoScheduler;
+use super::child::{ChildRunner, JobLimits};
+use super::claim::{self, NoScheduler};
 use super::config::{Executor, StationConfig};
-use super::job::{self, JobContext, Outcome, CLAIMS};
-use super::journal::Journal;
+use super::job::{self, JobContext, Outcome, Runner, CLAIMS};
+use super::journal::{Journal, JOURNAL, JOURNAL_SHARDS};
 use super::scan::{Ready, Scanner};
 use crate::error::{Error, Result};
-use crate::estimate::{self, EstimatorSettings};
 use crate::owner::Owner;
 use crate::process::ProcessSettings;
 
@@ -45,6 +57,27 @@ pub struct RunSummary {
     pub failed: usize,
     /// Capture versions skipped as already journalled done or failed.
     pub skipped: usize,
+    /// `--once`: captures given up because the outbox could not be written (`name: why`).
+    pub unwritten: Vec<String>,
+    /// Capture folders not processed for their name (`name: why`).
+    pub refused: Vec<String>,
+}
+
+/// Names the station's own files and folders have in the outbox (besides dot names, which no
+/// capture has): a capture of one of these names is refused, so it can neither replace nor
+/// move them.
+pub const RESERVED_NAMES: [&str; 4] = [JOURNAL, JOURNAL_SHARDS, crate::report::index::INDEX_FILE, crate::report::station::QUEUE_FILE];
+
+/// Longest wait between two tries of a capture whose outbox write failed.
+pub const RETRY_MAX: Duration = Duration::from_secs(300);
+
+/// `--once`: tries of a capture whose outbox write fails before the run gives up on it.
+pub const ONCE_TRIES: u32 = 3;
+
+/// The wait before try `tries + 1` of a capture whose outbox write failed `tries` times:
+/// 1 s doubled each time, at most [`RETRY_MAX`].
+pub fn retry_delay(tries: u32) -> Duration {
+    Duration::from_secs(1u64 << tries.saturating_sub(1).min(16)).min(RETRY_MAX)
 }
 
 /// What a worker made of a job: its outcome, or `None` when it was not started because the
@@ -53,11 +86,7 @@ type Worked = Option<Outcome>;
 
 /// The process settings the station's configuration asks for.
 pub fn process_settings(cfg: &StationConfig) -> ProcessSettings {
-    ProcessSettings {
-        estimator: EstimatorSettings::preset(estimate::Method::Robust, cfg.speed),
-        response: cfg.response.clone(),
-        ..ProcessSettings::default()
-    }
+    super::child::settings(cfg.speed, cfg.response.clone())
 }
 
 /// Runs the daemon until `stop` is set, or with `once` until every capture complete at
@@ -81,13 +110,29 @@ pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>,
     }
     let me = Owner::this();
     job::remove_stale_staging(&cfg.outbox, &me, &NoScheduler, None);
+    let swept = claim::remove_dead(&claims, &me, &NoScheduler);
+    if swept > 0 {
+        info!(claims = swept, "removed claims of processes no longer running");
+    }
     let journal = Journal::new(&cfg.outbox);
     let mut finished: HashSet<(String, String)> =
         journal.read()?.into_iter().filter(|e| e.is_final()).map(|e| (e.capture, e.version)).collect();
-    let ctx = Arc::new(JobContext { outbox: cfg.outbox.clone(), journal, settings: process_settings(cfg), me: me.clone() });
+    // The children are this very program run as `swatch job`.
+    let program = std::env::current_exe().map_err(|e| Error::Usage(format!("finding the swatch executable to run jobs with: {e}")))?;
+    let runner = ChildRunner {
+        program,
+        speed: cfg.speed,
+        response: cfg.response.clone(),
+        limits: JobLimits { timeout: Duration::from_secs(cfg.job_timeout_s), memory_mb: cfg.job_memory_mb },
+    };
+    let abandon = Arc::new(AtomicBool::new(false));
+    let ctx = Arc::new(JobContext { outbox: cfg.outbox.clone(), journal, runner: Runner::Child(runner), me: me.clone(), abandon: abandon.clone() });
     // Captures a worker is processing now: the index's "running".
     let running: Running = Arc::default();
-    info!(inbox = %cfg.inbox.display(), outbox = %cfg.outbox.display(), workers = cfg.workers, settle_ms = cfg.settle_ms, once, "station started");
+    info!(
+        inbox = %cfg.inbox.display(), outbox = %cfg.outbox.display(), workers = cfg.workers, settle_ms = cfg.settle_ms,
+        job_timeout_s = cfg.job_timeout_s, job_memory_mb = cfg.job_memory_mb, once, "station started"
+    );
 
     // Events only wake the loop; the scan decides.
     let (wake_tx, wake_rx) = bounded::<()>(1);
@@ -123,8 +168,13 @@ pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>,
     let mut scanner = Scanner::default();
     let mut in_flight: HashMap<String, String> = HashMap::new();
     let mut logged_skip: HashSet<(String, String)> = HashSet::new();
-    // Captures another daemon holds: not offered again before this time.
+    // Captures another daemon holds, or whose outbox write failed: not offered again before
+    // this time.
     let mut busy_until: HashMap<String, Instant> = HashMap::new();
+    // Tries of a version whose outbox write failed.
+    let mut unwritten: HashMap<(String, String), u32> = HashMap::new();
+    // What was logged once: ignored folders, refused names, symlink loops.
+    let mut told: HashSet<String> = HashSet::new();
     let mut summary = RunSummary::default();
     let mut pages = Pages::default();
     loop {
@@ -138,7 +188,20 @@ pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>,
                     busy_until.insert(job.name, Instant::now() + confirm);
                     continue;
                 }
-                None => continue,
+                Some(Outcome::Unwritten(why)) => {
+                    let tries = unwritten.entry((job.name.clone(), job.version.clone())).or_insert(0);
+                    *tries += 1;
+                    if once && *tries >= ONCE_TRIES {
+                        warn!(capture = %job.name, tries = *tries, "giving up for this run: {why}");
+                        summary.unwritten.push(format!("{}: {why}", job.name));
+                    } else {
+                        let wait = retry_delay(*tries);
+                        warn!(capture = %job.name, tries = *tries, retry_in_s = wait.as_secs(), "the outbox could not be written, trying again: {why}");
+                        busy_until.insert(job.name, Instant::now() + wait);
+                        continue;
+                    }
+                }
+                Some(Outcome::Abandoned) | None => continue,
             }
             logged_skip.insert((job.name.clone(), job.version.clone()));
             finished.insert((job.name, job.version));
@@ -150,10 +213,33 @@ pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>,
         for name in &scan.new {
             info!(capture = %name, "capture seen");
         }
+        for ig in &scan.ignored {
+            if told.insert(format!("ignored {}", ig.name)) {
+                info!(folder = %ig.name, "not a capture: {}", ig.why);
+                if !ig.name.starts_with('.') {
+                    summary.refused.push(format!("{}: {}", ig.name, ig.why));
+                }
+            }
+        }
+        for (name, links) in &scan.loops {
+            for l in links {
+                if told.insert(format!("loop {name}/{l}")) {
+                    warn!(capture = %name, link = %l, "symbolic link loop inside the capture: not followed");
+                }
+            }
+        }
         let mut next = scan.next_check;
         let mut outstanding = 0;
         for ready in scan.ready {
             let key = (ready.name.clone(), ready.version.clone());
+            if RESERVED_NAMES.contains(&ready.name.as_str()) {
+                if told.insert(format!("reserved {}", ready.name)) {
+                    let why = format!("the outbox keeps the station's own {} under this name: rename the capture folder", ready.name);
+                    warn!(capture = %ready.name, "not processed: {why}");
+                    summary.refused.push(format!("{}: {why}", ready.name));
+                }
+                continue;
+            }
             if finished.contains(&key) {
                 if logged_skip.insert(key) {
                     info!(capture = %ready.name, version = %ready.version, "skipped: already journalled done or failed");
@@ -165,8 +251,8 @@ pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>,
             if in_flight.contains_key(&ready.name) {
                 continue;
             }
-            if busy_until.get(&ready.name).is_some_and(|t| *t > Instant::now()) {
-                let soon = SystemTime::now() + confirm;
+            if let Some(until) = busy_until.get(&ready.name).filter(|t| **t > Instant::now()) {
+                let soon = SystemTime::now() + until.saturating_duration_since(Instant::now());
                 next = Some(next.map_or(soon, |t| t.min(soon)));
                 continue;
             }
@@ -227,6 +313,7 @@ pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>,
                     Some(Outcome::Done) => summary.done += 1,
                     Some(Outcome::Failed) => summary.failed += 1,
                     Some(Outcome::AlreadyFinished) => summary.skipped += 1,
+                    Some(Outcome::Unwritten(why)) => warn!(capture = %job.name, "left unfinished (the outbox could not be written): {why}"),
                     _ => {}
                 }
                 progress.inc(1);
@@ -235,14 +322,15 @@ pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>,
             Err(_) => break,
         }
     }
-    if in_flight.is_empty() {
-        for h in handles {
-            let _ = h.join();
-        }
-    } else {
+    if !in_flight.is_empty() {
         let names: Vec<&String> = in_flight.keys().collect();
-        warn!(?names, "grace period over: leaving unfinished jobs (journalled claimed, redone on restart)");
+        warn!(?names, "grace period over: killing the unfinished jobs (journalled claimed, redone on restart)");
+        // The workers kill their children, remove the children's staging folders and return.
+        abandon.store(true, Ordering::SeqCst);
         job::remove_own_staging(&cfg.outbox, &me);
+    }
+    for h in handles {
+        let _ = h.join();
     }
     pages.refresh(&cfg.outbox, &running, in_flight.len(), 0, &summary, false);
     progress.finish_and_clear();

@@ -2,6 +2,7 @@
 //! packages (or error.json) in the outbox, each capture version exactly once, across
 //! restarts and across daemons sharing an inbox. See `daemon` for the rules.
 
+pub mod child;
 pub mod claim;
 pub mod config;
 pub mod daemon;
