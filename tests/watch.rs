@@ -36,6 +36,11 @@ struct Station {
 }
 
 fn station(name: &str, workers: usize) -> Station {
+    station_with(name, workers, "")
+}
+
+/// [`station`] with further station.toml lines.
+fn station_with(name: &str, workers: usize, extra: &str) -> Station {
     let root = scratch(&format!("watch_{name}"));
     let (inbox, outbox) = (root.join("inbox"), root.join("outbox"));
     fs::create_dir_all(&inbox).unwrap();
@@ -43,7 +48,7 @@ fn station(name: &str, workers: usize) -> Station {
     fs::write(
         &config,
         format!(
-            "inbox = {:?}\noutbox = {:?}\nworkers = {workers}\nsettle_ms = 300\npoll_interval_ms = 200\ngrace_s = 30\non_finished = \"keep\"\nspeed = \"fast\"\n",
+            "inbox = {:?}\noutbox = {:?}\nworkers = {workers}\nsettle_ms = 300\npoll_interval_ms = 200\ngrace_s = 30\non_finished = \"keep\"\nspeed = \"fast\"\n{extra}",
             inbox.display().to_string(),
             outbox.display().to_string()
         ),
@@ -431,5 +436,216 @@ fn a_poison_header_gets_error_json_and_the_capture_beside_it_is_processed() {
     // Nothing to redo: a second run finds every version journalled.
     let o = st.once();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    outbox_clean(&st.outbox);
+}
+
+fn error_json(outbox: &Path, name: &str) -> Value {
+    let p = outbox.join(name).join("error.json");
+    serde_json::from_str(&fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
+}
+
+#[test]
+fn aborting_segfaulting_oversized_and_hanging_jobs_end_alone_with_error_json() {
+    // Each job in its own process: 10 s a job at most (a good capture takes about 3 s on a
+    // loaded machine), 2 GiB of address space.
+    let st = station_with("isolated", 2, "job_timeout_s = 10\njob_memory_mb = 2048\n");
+    for n in ["abort", "segv", "alloc", "hang", "good"] {
+        put_capture(&st.inbox.join(n));
+    }
+    let t = Instant::now();
+    let o = Command::new(bin())
+        .arg("watch")
+        .arg("--config")
+        .arg(&st.config)
+        .arg("--once")
+        .env("SWATCH_FAULT_ABORT", "abort")
+        .env("SWATCH_FAULT_SEGV", "segv")
+        .env("SWATCH_FAULT_ALLOC", "alloc")
+        .env("SWATCH_FAULT_HANG", "hang")
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "four failed captures, the daemon itself fine\n{log}");
+    assert!(log.contains("4 of 5 captures failed"), "{log}");
+    assert!(has_package(&st.outbox, "good") && !has_error(&st.outbox, "good"), "{log}");
+    for (n, signal) in [("abort", "SIGABRT"), ("segv", "SIGSEGV"), ("alloc", "SIGABRT")] {
+        let e = error_json(&st.outbox, n);
+        let m = e["message"].as_str().unwrap();
+        assert_eq!(e["stage"], "crashed", "{n}: {e}");
+        assert!(m.contains(signal) && m.contains("2 times"), "{n}: {e}");
+        assert_eq!((st.count(n, "claimed"), st.count(n, "failed"), st.count(n, "done")), (1, 1, 0), "{n}");
+    }
+    // The allocation was refused by the limit (an overcommitting kernel grants 8 GiB of
+    // untouched memory without one), and the child's own last words reached the log.
+    let alloc = error_json(&st.outbox, "alloc");
+    assert!(alloc["message"].as_str().unwrap().contains("memory allocation of 8589934592 bytes failed"), "{alloc}");
+    assert!(alloc["message"].as_str().unwrap().contains("job_memory_mb = 2048"), "{alloc}");
+    assert!(log.contains("fault injected by SWATCH_FAULT_ABORT") && log.contains("capture=abort"), "child lines in the log\n{log}");
+    let hang = error_json(&st.outbox, "hang");
+    assert_eq!(hang["stage"], "timeout", "{hang}");
+    assert!(hang["message"].as_str().unwrap().contains("job_timeout_s = 10"), "{hang}");
+    assert!(t.elapsed() >= Duration::from_secs(20), "the hang was given its 10 s twice");
+    outbox_clean(&st.outbox);
+    // Every version is final: the next run ends at once, successfully.
+    let o = st.once();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// A small tmpfs mounted over a folder, unmounted when dropped (also when the test fails).
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    fn mount(at: &Path, size: &str) -> Option<Self> {
+        fs::create_dir_all(at).unwrap();
+        let ok = Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"]).arg(at).status().is_ok_and(|s| s.success());
+        ok.then(|| Self(at.to_path_buf()))
+    }
+
+    fn remount(&self, opts: &str) {
+        assert!(Command::new("mount").args(["-o", &format!("remount,{opts}")]).arg(&self.0).status().unwrap().success(), "remount {opts}");
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_full_or_read_only_outbox_is_retried_never_turned_into_error_json_and_once_ends() {
+    let st = station("fulldisk", 1);
+    let Some(disk) = Tmpfs::mount(&st.outbox, "4m") else {
+        eprintln!("skipping: cannot mount a tmpfs here (needs root and mount permission)");
+        return;
+    };
+    put_capture(&st.inbox.join("disk"));
+    let o = st.once();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(has_package(&st.outbox, "disk"));
+    let before = tree_hash(&st.outbox.join("disk"));
+
+    // A new version of the capture, and a disk with room for the claim and the journal but
+    // not for the package (1.5 MB); then a disk without room for anything.
+    let toml = st.inbox.join("disk/capture.toml");
+    fs::write(&toml, fs::read_to_string(&toml).unwrap() + "\n").unwrap();
+    let filler = st.outbox.join("filler");
+    let stat = Command::new("stat").args(["-f", "-c", "%a %S"]).arg(&st.outbox).output().unwrap();
+    let free: Vec<u64> = String::from_utf8_lossy(&stat.stdout).split_whitespace().map(|v| v.parse().unwrap()).collect();
+    let keep = 256 << 10;
+    fs::write(&filler, vec![0u8; (free[0] * free[1]).saturating_sub(keep) as usize]).unwrap();
+    std::thread::sleep(Duration::from_millis(350));
+    for (what, journalled) in [("no room for the package", true), ("no room at all", false)] {
+        let t = Instant::now();
+        let o = st.once();
+        let log = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(!o.status.success(), "{what}: a capture that could not be written fails the run\n{log}");
+        assert!(t.elapsed() < Duration::from_secs(120), "{what}: --once does not loop");
+        assert!(log.contains("the outbox could not be written for 1: disk:") && log.contains("No space left on device"), "{what}\n{log}");
+        assert!(log.contains("trying again"), "{what}: the retries are logged\n{log}");
+        assert!(!has_error(&st.outbox, "disk"), "{what}: no error.json over the good package\n{log}");
+        assert_eq!(tree_hash(&st.outbox.join("disk")), before, "{what}: the previous package is untouched");
+        assert_eq!(st.count("disk", "failed"), 0, "{what}: nothing journalled final\n{log}");
+        assert_eq!(st.count("disk", "done"), 1);
+        if journalled {
+            assert_eq!(st.count("disk", "claimed"), 1 + 3, "{what}: three tries\n{log}");
+        }
+        outbox_clean(&st.outbox);
+        let mut f = fs::OpenOptions::new().append(true).open(&filler).unwrap();
+        let _ = std::io::Write::write_all(&mut f, &vec![0u8; keep as usize]);
+    }
+
+    // Read-only: the claim cannot be created; the same, quickly.
+    fs::remove_file(&filler).unwrap();
+    disk.remount("ro");
+    let o = st.once();
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success(), "{log}");
+    assert!(log.contains("could not be written") && log.contains("Read-only file system") && log.contains(".claims"), "{log}");
+    assert_eq!(tree_hash(&st.outbox.join("disk")), before);
+
+    // Space again: the new version gets its package.
+    disk.remount("rw");
+    let o = st.once();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(st.count("disk", "done"), 2);
+    assert!(has_package(&st.outbox, "disk") && !has_error(&st.outbox, "disk"));
+    outbox_clean(&st.outbox);
+}
+
+#[test]
+fn odd_capture_names_are_handled_and_logged_and_station_files_keep_their_place() {
+    use std::os::unix::ffi::OsStrExt;
+    let st = station("names", 2);
+    let long = format!("long_{}", "n".repeat(245)); // 250 bytes: the claim name used to pass NAME_MAX
+    for n in ["journal.jsonl", "index.html", "plain", long.as_str(), ".hidden", "dir_loop", "file_loop"] {
+        put_capture(&st.inbox.join(n));
+    }
+    put_capture(&st.inbox.join(std::ffi::OsStr::from_bytes(b"caf\xe9")));
+    std::os::unix::fs::symlink(".", st.inbox.join("dir_loop/loop")).unwrap();
+    fs::remove_file(st.inbox.join("file_loop/exemplar.exr")).unwrap();
+    std::os::unix::fs::symlink("exemplar.exr", st.inbox.join("file_loop/exemplar.exr")).unwrap();
+
+    let o = st.once();
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "{log}");
+    for n in ["plain", long.as_str(), "dir_loop"] {
+        assert!(has_package(&st.outbox, n), "{n}\n{log}");
+        assert_eq!(st.count(n, "done"), 1, "{n}");
+    }
+    assert!(has_error(&st.outbox, "file_loop"), "{log}");
+    assert!(log.contains("symbolic link loop inside the capture") && log.contains("link=loop") && log.contains("link=exemplar.exr"), "{log}");
+    // The station's own files stayed what they are; the captures named like them were refused.
+    assert!(st.outbox.join("journal.jsonl").is_file() && st.outbox.join("index.html").is_file(), "{log}");
+    assert!(!st.journal().is_empty());
+    for n in ["journal.jsonl", "index.html"] {
+        assert!(log.contains(&format!("not processed: the outbox keeps the station's own {n}")), "{n}\n{log}");
+        assert_eq!(st.count(n, "claimed"), 0);
+    }
+    assert!(log.contains("not valid UTF-8") && log.contains("caf\u{fffd}"), "{log}");
+    assert!(log.contains(".hidden") && log.contains("begins with a dot"), "{log}");
+    assert!(log.contains("not processed for their names"), "--once says so at the end\n{log}");
+    outbox_clean(&st.outbox);
+
+    // The next start is fine: nothing redone, the same refusals.
+    let lines = st.journal().len();
+    let o = st.once();
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "{log}");
+    assert!(log.contains("skipped") && log.contains("not processed for their names") && !log.contains("failed at"), "{log}");
+    assert_eq!(st.journal().len(), lines);
+}
+
+#[test]
+fn two_versions_of_one_capture_on_two_daemons_take_turns() {
+    // Two inboxes, one outbox: daemon A sees version 1 of `shared`, daemon B version 2.
+    let st = station("versions", 1);
+    let other_inbox = st.root.join("inbox_b");
+    let config_b = st.root.join("station_b.toml");
+    fs::write(&config_b, fs::read_to_string(&st.config).unwrap().replace(&format!("{:?}", st.inbox.display().to_string()), &format!("{:?}", other_inbox.display().to_string()))).unwrap();
+    put_capture(&st.inbox.join("shared"));
+    put_capture(&other_inbox.join("shared"));
+    let toml = other_inbox.join("shared/capture.toml");
+    fs::write(&toml, fs::read_to_string(&toml).unwrap() + "\n").unwrap();
+    std::thread::sleep(Duration::from_millis(350));
+    let mut a = st.spawn(&["--once"], "a.log");
+    let mut b = Command::new(bin())
+        .args(["watch", "--once", "--config"])
+        .arg(&config_b)
+        .stderr(Stdio::from(fs::File::create(st.root.join("b.log")).unwrap()))
+        .spawn()
+        .unwrap();
+    let (sa, sb) = (wait_exit(&mut a, Duration::from_secs(90)), wait_exit(&mut b, Duration::from_secs(90)));
+    let logs = format!("{}\n{}", fs::read_to_string(st.root.join("a.log")).unwrap(), fs::read_to_string(st.root.join("b.log")).unwrap());
+    assert!(sa.success() && sb.success(), "{logs}");
+    // Both versions done, one after the other: no claimed line of one between the other's
+    // claimed and done.
+    let j: Vec<Value> = st.journal().into_iter().filter(|e| e["capture"] == "shared").collect();
+    let states: Vec<&str> = j.iter().map(|e| e["state"].as_str().unwrap()).collect();
+    assert_eq!(states, ["claimed", "done", "claimed", "done"], "{j:?}\n{logs}");
+    assert_eq!(j[0]["version"], j[1]["version"]);
+    assert_eq!(j[2]["version"], j[3]["version"]);
+    assert_ne!(j[0]["version"], j[2]["version"]);
+    assert!(has_package(&st.outbox, "shared"));
     outbox_clean(&st.outbox);
 }

@@ -91,8 +91,13 @@ pub struct ChildRunner {
 pub enum ChildEnd {
     /// It printed its report and exited 0.
     Reported(JobReport),
-    /// It died (signal, or an exit without a report): how, with its last log line.
-    Crashed(String),
+    /// It died (a signal, or an exit without a report).
+    Crashed {
+        /// The signal it died of, if any.
+        signal: Option<i32>,
+        /// How, in words, with its last log line.
+        how: String,
+    },
     /// Killed at the time limit.
     TimedOut,
     /// Killed because the daemon is leaving (grace period over).
@@ -154,7 +159,12 @@ fn inject_fault(name: &str) {
         std::process::abort();
     }
     if named(FAULT_ENV[2]) {
-        let _ = rustix::process::kill_process(rustix::process::getpid(), rustix::process::Signal::SEGV);
+        // Rust's own SIGSEGV handler (stack overflow detection) lets the first one through
+        // after restoring the default action; the second one kills.
+        for _ in 0..2 {
+            let _ = rustix::process::kill_process(rustix::process::getpid(), rustix::process::Signal::SEGV);
+            std::thread::sleep(Duration::from_millis(10));
+        }
     }
     if named(FAULT_ENV[3]) {
         loop {
@@ -243,6 +253,9 @@ impl ChildRunner {
         c.arg("--memory-mb").arg(self.limits.memory_mb.to_string()).arg("--parent").arg(std::process::id().to_string());
         // The child's log lines, read back by `forward_log`: plain text, no colours.
         c.env("NO_COLOR", "1");
+        // Its own process group: a Ctrl-C on the daemon's terminal reaches the daemon only,
+        // which gives running jobs the grace period.
+        std::os::unix::process::CommandExt::process_group(&mut c, 0);
         c.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
         c
     }
@@ -290,7 +303,7 @@ impl ChildRunner {
         let Some(status) = status else {
             let _ = child.kill();
             let _ = child.wait();
-            return ChildEnd::Crashed(format!("was lost: its status could not be read{said}"));
+            return ChildEnd::Crashed { signal: None, how: format!("was lost: its status could not be read{said}") };
         };
         if status.success() {
             if let Some(report) = text.lines().rev().find_map(|l| serde_json::from_str::<JobReport>(l).ok()) {
@@ -298,10 +311,11 @@ impl ChildRunner {
             }
         }
         use std::os::unix::process::ExitStatusExt;
-        ChildEnd::Crashed(match status.signal() {
+        let how = match status.signal() {
             Some(sig) => format!("was killed by {}{said}", signal_name(sig)),
             None => format!("exited with status {} without a report{said}", status.code().unwrap_or(-1)),
-        })
+        };
+        ChildEnd::Crashed { signal: status.signal(), how }
     }
 }
 
@@ -337,9 +351,17 @@ fn forward_log(err: impl Read, name: &str, pid: u32) -> Option<String> {
     last
 }
 
+/// Whether a child dead of `signal` was stopped from outside (an operator, a service manager
+/// stopping the station) rather than crashed: SIGHUP, SIGINT, SIGTERM.
+pub fn stopped_from_outside(signal: Option<i32>) -> bool {
+    matches!(signal, Some(1 | 2 | 15))
+}
+
 /// `SIGABRT` for 6, and so on (the signals a job can die of); `signal N` otherwise.
 pub fn signal_name(sig: i32) -> String {
     let name = match sig {
+        1 => "SIGHUP",
+        2 => "SIGINT",
         4 => "SIGILL",
         6 => "SIGABRT",
         7 => "SIGBUS",

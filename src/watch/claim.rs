@@ -69,7 +69,14 @@ pub fn judge(other: &Owner, me: &Owner, queue: &dyn TaskQueue) -> Holder {
         return Holder::Dead; // an earlier run of this very task
     }
     if other.host == me.host && Path::new("/proc/self").exists() {
-        return if Path::new(&format!("/proc/{}", other.pid)).exists() { Holder::Alive } else { Holder::Dead };
+        // A zombie (killed, not reaped yet: a job's child whose daemon died) writes no more.
+        let state = std::fs::read_to_string(format!("/proc/{}/stat", other.pid))
+            .ok()
+            .and_then(|s| s.rsplit_once(')').and_then(|(_, rest)| rest.split_whitespace().next().map(str::to_string)));
+        return match state.as_deref() {
+            None | Some("Z" | "X") => Holder::Dead,
+            Some(_) => Holder::Alive,
+        };
     }
     match &other.slurm {
         Some(t) => match queue.liveness(t) {
@@ -174,9 +181,11 @@ pub fn claim(dir: &Path, name: &str, version: &str, me: &Owner, queue: &dyn Task
             Ok(mut f) => {
                 let _ = f.try_lock();
                 let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-                writeln!(f, "{} {} {version}", me.tag(), now.as_millis())
-                    .and_then(|()| f.sync_data())
-                    .map_err(|e| Error::io(&path, "writing the claim", e))?;
+                if let Err(e) = writeln!(f, "{} {} {version}", me.tag(), now.as_millis()).and_then(|()| f.sync_data()) {
+                    // An unwritten claim would read as a live holder's for a minute.
+                    let _ = std::fs::remove_file(&path);
+                    return Err(Error::io(&path, "writing the claim", e));
+                }
                 for n in existing {
                     let _ = std::fs::remove_file(dir.join(format!("{prefix}{n}.claim")));
                 }

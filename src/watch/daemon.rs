@@ -363,10 +363,12 @@ impl Pages {
             return;
         }
         let state = crate::report::QueueState::now(waiting, arriving, running, daemon_running);
-        match crate::report::index::refresh(outbox, state) {
-            Ok(()) => self.last = Some(key),
-            Err(e) => warn!("writing the station index: {e}"),
+        // Written or not, not tried again before what it shows changes (a full outbox would
+        // otherwise get a try and a log line every turn of the loop).
+        if let Err(e) = crate::report::index::refresh(outbox, state) {
+            warn!("writing the station index: {e}");
         }
+        self.last = Some(key);
     }
 }
 

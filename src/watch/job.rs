@@ -160,7 +160,8 @@ pub fn run_job(job: &Ready, ctx: &JobContext, queue: &dyn TaskQueue) -> Outcome 
 }
 
 /// Runs `job` in a child process, once more when the first crashes or times out; after
-/// [`CHILD_TRIES`] such ends, error.json (stage `crashed` or `timeout`). `None`: abandoned.
+/// [`CHILD_TRIES`] such ends, error.json (stage `crashed` or `timeout`). `None`: abandoned, or
+/// the child was stopped from outside (SIGTERM, SIGINT, SIGHUP): left claimed, done again.
 fn in_child(job: &Ready, dest: &Path, runner: &ChildRunner, ctx: &JobContext) -> Option<JobReport> {
     for attempt in 1..=CHILD_TRIES {
         let (stage, what) = match runner.run(&job.dir, dest, &job.name, &ctx.abandon) {
@@ -170,7 +171,12 @@ fn in_child(job: &Ready, dest: &Path, runner: &ChildRunner, ctx: &JobContext) ->
                 remove_stale_staging(&ctx.outbox, &ctx.me, &NoScheduler, Some(&job.name));
                 return None;
             }
-            ChildEnd::Crashed(how) => ("crashed", format!("the job's process {how}")),
+            ChildEnd::Crashed { signal, how } if child::stopped_from_outside(signal) => {
+                warn!(capture = %job.name, "the job's process {how}: stopped from outside, not the capture's fault; left claimed, to be done again");
+                remove_stale_staging(&ctx.outbox, &ctx.me, &NoScheduler, Some(&job.name));
+                return None;
+            }
+            ChildEnd::Crashed { how, .. } => ("crashed", format!("the job's process {how}")),
             ChildEnd::TimedOut => ("timeout", format!("the job ran longer than job_timeout_s = {} s and was killed", runner.limits.timeout.as_secs())),
         };
         // The dead child's staging folder.
