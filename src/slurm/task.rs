@@ -53,7 +53,7 @@ pub fn run(manifest_path: &Path, stop: Arc<AtomicBool>) -> Result<i32> {
     let ctx = JobContext {
         outbox: m.outbox.clone(),
         journal: Journal::per_host(&m.outbox),
-        runner: Runner::Here(crate::watch::child::settings(m.speed, m.response.clone())),
+        runner: Runner::Here(Box::new(crate::watch::child::settings(m.speed, m.response.clone()))),
         me: me.clone(),
         abandon: Arc::new(AtomicBool::new(false)),
     };

@@ -46,7 +46,6 @@ use super::journal::{Journal, JOURNAL, JOURNAL_SHARDS};
 use super::scan::{Ready, Scanner};
 use crate::error::{Error, Result};
 use crate::owner::Owner;
-use crate::process::ProcessSettings;
 
 /// What one run of the daemon did.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -83,11 +82,6 @@ pub fn retry_delay(tries: u32) -> Duration {
 /// What a worker made of a job: its outcome, or `None` when it was not started because the
 /// daemon is stopping.
 type Worked = Option<Outcome>;
-
-/// The process settings the station's configuration asks for.
-pub fn process_settings(cfg: &StationConfig) -> ProcessSettings {
-    super::child::settings(cfg.speed, cfg.response.clone())
-}
 
 /// Runs the daemon until `stop` is set, or with `once` until every capture complete at
 /// startup is processed.

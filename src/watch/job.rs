@@ -51,7 +51,7 @@ pub enum Outcome {
 #[derive(Debug, Clone)]
 pub enum Runner {
     /// In this process (a Slurm task: a process of its own already).
-    Here(ProcessSettings),
+    Here(Box<ProcessSettings>),
     /// In a child process per job (the daemon's local workers).
     Child(ChildRunner),
 }
