@@ -4,7 +4,11 @@
 //! the chart was found, the corner error against the measured corners (px, largest of the four
 //! and mean) and the grey cast left after the gains: the largest per-channel ratio (green = 1)
 //! between the chart's gains and the gains that neutralise the grey row (white 9.5 to neutral
-//! 3.5) read at the measured corners, in %. For brackets_dev also against the known cast.
+//! 3.5) read at the measured corners, in %. For brackets_dev also the cast against the grey
+//! row of the linear truth (`truth/exemplar_sensor_per_second.exr`, the sensor before the
+//! camera's curve), with the default response (one curve shape for the three channels) and
+//! with one shape per channel (swatch before), and the merged grey row over the truth's,
+//! patch by patch (`/ green`).
 //!
 //! `cargo bench --bench chart`. Skips (with a message) when ../shared is absent.
 
@@ -12,6 +16,7 @@ use std::path::{Path, PathBuf};
 
 use swatch::capture::ChartSpec;
 use swatch::chart::{self, ChartSettings, Reference};
+use swatch::hdr::response::{CalibrateSettings, CalibrateSolver};
 use swatch::image::{Mask, RgbImage};
 
 fn shared() -> Option<PathBuf> {
@@ -102,9 +107,9 @@ fn brackets_truth_corners(dir: &Path) -> [[f32; 2]; 4] {
     [[left, top], [right, top], [right, bottom], [left, bottom]]
 }
 
-fn merge_exemplar(dir: &Path) -> (RgbImage, Mask) {
+fn merge_exemplar(dir: &Path, response: &CalibrateSettings) -> (RgbImage, Mask) {
     let set = swatch::hdr::read_brackets(&dir.join("exemplar"), &Default::default()).expect("brackets");
-    let response = swatch::hdr::calibrate_response(&set).expect("response");
+    let response = swatch::hdr::response::calibrate_response_with(&set, response).expect("response");
     let m = swatch::hdr::merge(&set, Some(&response), &Default::default()).expect("merge");
     (m.image, m.clipped)
 }
@@ -155,19 +160,37 @@ fn main() {
         let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).expect("truth")).expect("json");
         rows.push(run(&format!("charts/{name}"), &photo, &clipped, corners_of(&t["corners"])));
     }
+    let reference = Reference::classic().expect("reference");
     for name in ["brk_ellipsoid_sky", "brk_torus_esplanade", "brk_roundbox_workshop"] {
         let dir = data.join("brackets_dev").join(name);
-        let (photo, clipped) = merge_exemplar(&dir);
+        let (photo, clipped) = merge_exemplar(&dir, &CalibrateSettings::default());
         let truth = brackets_truth_corners(&dir);
         let mut row = run(&format!("brackets_dev/{name}"), &photo, &clipped, truth);
         // The gains that neutralise the grey row of the linear truth (sensor values before
-        // the camera's response: no merge error).
+        // the camera's response: no merge error), against the default response's gains and
+        // those of one response shape per channel.
         let sensor = swatch::io::read_radiance(&dir.join("truth/exemplar_sensor_per_second.exr")).expect("sensor truth");
         let linear_ideal = grey_row_gains(&sensor, None, truth);
-        row.extra = format!("{}; truth corners {truth:.2?}; vs the grey row of the linear truth {linear_ideal:.3?}: {}", row.extra, match row.found {
-            true => format!("{:.2} %", cast_percent(chart::find_chart(&photo, Some(&clipped), &ChartSpec { detect: true, corners: None }, &ChartSettings::default(), Path::new(name)).unwrap().gains(), linear_ideal)),
-            false => "-".into(),
-        });
+        let per_channel = CalibrateSettings { solver: CalibrateSolver::Polynomial { degree: 4, joint: false }, ..Default::default() };
+        let spec = ChartSpec { detect: true, corners: None };
+        let mut casts = Vec::new();
+        for (label, settings) in [("one curve shape", CalibrateSettings::default()), ("a shape per channel", per_channel)] {
+            let (photo, clipped) = merge_exemplar(&dir, &settings);
+            let out = chart::find_chart(&photo, Some(&clipped), &spec, &ChartSettings::default(), Path::new(name)).expect("chart stage");
+            let cast = out.reading.as_ref().map(|r| cast_percent(r.gains, linear_ideal));
+            if let Some(r) = &out.reading {
+                let truth_patches = chart::read_patches(&sensor, None, r.corners, &reference, 0.3).expect("patches");
+                let ratios: Vec<String> = (chart::FIRST_NEUTRAL..24)
+                    .map(|i| {
+                        let q: [f32; 3] = std::array::from_fn(|c| r.patches[i].median[c] / truth_patches[i].median[c]);
+                        format!("{} [{:.3}, 1, {:.3}]", reference.patches[i].name, q[0] / q[1], q[2] / q[1])
+                    })
+                    .collect();
+                println!("  brackets_dev/{name}, {label}: gains {:.3?}, linear truth's {linear_ideal:.3?}: cast {:.2} %; merged / truth per grey patch (/ green): {}", r.gains, cast.unwrap_or(f32::NAN), ratios.join(", "));
+            }
+            casts.push(cast.map_or("-".to_string(), |c| format!("{c:.2} %")));
+        }
+        row.extra = format!("{}; vs the linear truth {} (a shape per channel: {})", row.extra, casts[0], casts[1]);
         rows.push(row);
     }
     use swatch::synth::chart::{chart_photo, ChartShot};

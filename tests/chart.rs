@@ -203,3 +203,33 @@ fn a_refused_candidate_keeps_its_corners_and_reason() {
     }
     assert!(out.warnings[0].contains("none accepted"), "{:?}", out.warnings);
 }
+
+// The path-traced bracketed captures of ../shared/data/brackets_dev (JPEG brackets through an
+// S-shaped camera curve, a colour cast): merged as `swatch process` merges them (aligned, the
+// per-capture response), the chart's gains are within 2 % of those that neutralise the grey
+// row (white 9.5 to neutral 3.5) of the *linear* truth read at the same corners. With one
+// response shape per channel they were 2.6-3.8 % off (benches/chart.rs prints both).
+#[test]
+fn bracketed_captures_are_white_balanced_within_two_percent_of_the_linear_truth() {
+    let shared = crate::need_shared!();
+    let reference = Reference::classic().expect("reference");
+    for name in ["brk_ellipsoid_sky", "brk_torus_esplanade", "brk_roundbox_workshop"] {
+        let dir = shared.join("data/brackets_dev").join(name);
+        let mut set = swatch::hdr::read_brackets(&dir.join("exemplar"), &Default::default()).expect("brackets");
+        swatch::hdr::align::align(&mut set, &Default::default()).expect("align");
+        let response = swatch::hdr::calibrate_response(&set).expect("response");
+        let merged = swatch::hdr::merge(&set, Some(&response), &Default::default()).expect("merge");
+        let out = detect(&merged.image, Some(&merged.clipped));
+        let r = out.reading.unwrap_or_else(|| panic!("{name}: chart not found: {:?}", out.warnings));
+        let sensor = swatch::io::read_radiance(&dir.join("truth/exemplar_sensor_per_second.exr")).expect("linear truth");
+        let truth = swatch::chart::read_patches(&sensor, None, r.corners, &reference, 0.3).expect("patches");
+        let ideal: [f32; 3] = std::array::from_fn(|c| {
+            let num: f32 = (18..23).map(|i| reference.patches[i].linear()[c] * truth[i].median[c]).sum();
+            let den: f32 = (18..23).map(|i| truth[i].median[c].powi(2)).sum();
+            num / den
+        });
+        let cast = (0..3).map(|c| (r.gains[c] / (ideal[c] / ideal[1]) - 1.0).abs()).fold(0.0, f32::max);
+        println!("{name}: gains {:.4?}, linear truth's {:.4?}: {:.2} % off", r.gains, ideal.map(|v| v / ideal[1]), cast * 100.0);
+        assert!(cast < 0.02, "{name}: gains {:?} are {:.2} % off the linear truth's", r.gains, cast * 100.0);
+    }
+}

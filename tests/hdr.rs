@@ -728,3 +728,55 @@ fn absurd_exposure_overrides_are_an_error_naming_the_key() {
     let err = swatch::capture::CaptureSpec::load(&toml).expect_err("absurd exposure").to_string();
     assert!(err.contains("[exposures] \"shot0.png\" = 1e308") && err.contains("capture.toml"), "{err}");
 }
+
+// A grey ramp over three decades shot through the camera's S-shaped curve with a colour cast
+// [1.3, 1, 0.7], three brackets two stops apart (the brackets_dev set-up). The per-capture
+// response is one curve for the three channels (code 128 maps to 1 in each), so the merged
+// colour ratios R/G and B/G are the cast's (the closed-form reference), within 1.5 % in every
+// column exposed within codes 40..235 in some bracket (column medians of a 40 000 e- sensor:
+// noise averaged down to a few tenths of a percent). Fitted
+// one shape per channel, each curve bends its own way in the shoulder (printed, not asserted).
+#[test]
+fn the_response_has_one_shape_for_all_channels_so_a_grey_keeps_the_cast() {
+    use swatch::hdr::response::CalibrateSolver;
+    let cast = [1.3, 1.0, 0.7];
+    let cam = Camera { cast, full_well: 40_000.0, ..camera() };
+    let (w, h) = (384usize, 128usize);
+    let grey = |x: usize| 10f64.powf(-3.0 + 3.0 * (x as f64 + 0.5) / w as f64) / K;
+    let times = [0.25, 1.0, 4.0];
+    let brackets: Vec<Bracket> = times
+        .iter()
+        .enumerate()
+        .map(|(k, &t)| {
+            let mut rng = SplitMix64(90 + k as u64);
+            let codes = (0..w * h).flat_map(|i| (0..3).map(move |c| (i, c))).map(|(i, c)| cam.code(grey(i % w), c, t, &mut rng)).collect();
+            Bracket { path: PathBuf::from(format!("ramp_{k}.png")), width: w, height: h, codes: Codes::Eight(codes), exposure: Exposure::seconds(t), offset: (0, 0) }
+        })
+        .collect();
+    let set = BracketSet::new(brackets).expect("set");
+    // Worst column-median ratio R/G or B/G against the cast's, relative.
+    let worst_off_cast = |settings: &CalibrateSettings| -> f32 {
+        let response = calibrate_response_with(&set, settings).expect("response");
+        let merged = merge(&set, Some(&response), &MergeSettings::default()).expect("merge");
+        let mut worst = 0.0f32;
+        for x in 0..w {
+            let lit = set.brackets().iter().any(|b| b.codes_u8().is_some_and(|c| (0..3).all(|j| (40..=235).contains(&c[x * 3 + j]))));
+            if !lit {
+                continue;
+            }
+            for (c, want) in [(0, cast[0] / cast[1]), (2, cast[2] / cast[1])] {
+                let mut col: Vec<f32> = (0..h).map(|y| merged.image.get(x, y)).map(|p| p[c] / p[1]).collect();
+                let m = swatch::image::median_in_place(&mut col).expect("column");
+                worst = worst.max((m / want as f32 - 1.0).abs());
+            }
+        }
+        worst
+    };
+    let joint = worst_off_cast(&CalibrateSettings::default());
+    let per_channel = CalibrateSettings { solver: CalibrateSolver::Polynomial { degree: 4, joint: false }, ..Default::default() };
+    let separate = worst_off_cast(&per_channel);
+    println!("merged grey ramp, worst colour ratio off the cast: one curve {:.2} %, a shape per channel {:.2} %", joint * 100.0, separate * 100.0);
+    let response = calibrate_response(&set).expect("response");
+    assert!(response.values().iter().all(|v| v[0] == v[1] && v[1] == v[2]), "the default response must be one curve for the three channels");
+    assert!(joint < 0.015, "the merged grey ramp is {:.2} % off the cast", joint * 100.0);
+}

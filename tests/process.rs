@@ -336,8 +336,8 @@ fn response_deviation(resp: &swatch::hdr::Response, truth: &swatch::hdr::Respons
 
 // A capture that is mostly backdrop is the hard case for response recovery. Measured on the
 // bundled capture's exemplar brackets, worst deviation over codes 30..248 and channels:
-// swatch's default (polynomial, degree 4) 0.050, the weighted free-form solve 0.30, OpenCV's
-// CalibrateDebevec 0.91. Bounds: 0.08 for the default, and at least 3x better than OpenCV.
+// swatch's default (polynomial, degree 4, one shape for R, G and B) 0.013 (0.050 with a shape
+// per channel), the weighted free-form solve 0.30, OpenCV's CalibrateDebevec 0.91. Bounds: 0.08 for the default, and at least 3x better than OpenCV.
 #[test]
 fn the_polynomial_response_recovers_the_camera_curve_where_opencv_does_not() {
     use swatch::hdr::response::{calibrate_response_with, CalibrateSettings};

@@ -1,7 +1,8 @@
 //! Camera response curves: the linear exposure behind each 8-bit code, per channel.
 //!
-//! Owns the [`Response`] type, its recovery from a bracket set (Debevec and Malik's method,
-//! through OpenCV's `CalibrateDebevec` in [`crate::cv`]) and its file form (JSON or TOML,
+//! Owns the [`Response`] type, its recovery from a bracket set (a Mitsunaga-Nayar polynomial,
+//! one shape for the three channels; or Debevec and Malik's method through OpenCV's
+//! `CalibrateDebevec` in [`crate::cv`]) and its file form (JSON or TOML,
 //! schema `swatch.response/1`), so a response recovered once from a good calibration set can
 //! live in `calib/` and be reused for every capture from that camera: a response recovered per
 //! capture changes with the scene, the number of samples and of exposures (opencv/opencv issue
@@ -156,20 +157,28 @@ pub enum CalibrateSolver {
     /// of the given degree, fitted by linear least squares to the known exposure ratios of
     /// every pair of brackets at the stratified sample pixels (clipped and near-black samples
     /// left out). A few coefficients instead of 256 free values: smooth by construction.
+    /// `joint` fits one shape to the three channels' equations together (a camera's JPEG
+    /// engine applies one tone curve to R, G and B): fitted alone, each channel's curve bent
+    /// its own way in the shoulder (up to 19 % apart at code 245 on brackets_dev), which the
+    /// chart's gains took for a colour cast (2.6-3.8 % off the linear truth's, 0.8-1.5 % joint).
     Polynomial {
         /// Polynomial degree (3..=9).
         degree: usize,
+        /// One curve shape for the three channels (fitted to all their equations at once,
+        /// each channel keeping its own scale) instead of one shape per channel.
+        joint: bool,
     },
 }
 
 impl Default for CalibrateSettings {
-    /// swatch's polynomial solver, degree 4, 1000 stratified samples. Measured on the bundled
+    /// swatch's polynomial solver, degree 4, one shape for all channels, 1000 stratified
+    /// samples. Measured (with one shape per channel) on the bundled
     /// bracketed capture (mostly backdrop): within 5 % of the true curve at codes 30..248 (at
     /// code 20 up to 49 %); OpenCV's CalibrateDebevec there up to 91 %; a free-form
     /// Debevec-Malik solve with clipped codes at weight 0 (tried, not kept) up to 30 %; degrees
     /// 6 and 8 overfit.
     fn default() -> Self {
-        Self { samples: 1000, lambda: 10.0, random: false, solver: CalibrateSolver::Polynomial { degree: 4 } }
+        Self { samples: 1000, lambda: 10.0, random: false, solver: CalibrateSolver::Polynomial { degree: 4, joint: true } }
     }
 }
 
@@ -214,11 +223,12 @@ pub fn calibrate_response_with(set: &BracketSet, settings: &CalibrateSettings) -
             let how = format!("OpenCV CalibrateDebevec (samples {}, lambda {}, random {})", settings.samples, settings.lambda, settings.random);
             (linear, how)
         }
-        CalibrateSolver::Polynomial { degree } => {
+        CalibrateSolver::Polynomial { degree, joint } => {
             let samples = stratified_samples(set, settings.samples.max(3) as usize);
-            let linear = solve_polynomial(&samples, &times, degree)?;
+            let linear = solve_polynomial(&samples, &times, degree, joint)?;
             let n = samples[0].len() / 3;
-            (linear, format!("swatch polynomial response (Mitsunaga-Nayar, degree {degree}, {n} stratified samples)"))
+            let shape = if joint { "one shape for R, G and B" } else { "a shape per channel" };
+            (linear, format!("swatch polynomial response (Mitsunaga-Nayar, degree {degree}, {shape}, {n} stratified samples)"))
         }
     };
     let source = format!("{source} from {}", names.join(", "));
@@ -241,16 +251,17 @@ fn data_weight(z: u8) -> f64 {
 /// `times` ascending), each equation `f^-1(x_hi) - (t_hi / t_lo) f^-1(x_lo) = 0` weighted by
 /// the smaller hat weight of its two codes and divided by a gamma-2.2 guess of its size.
 /// Returns values per code, made positive and increasing, scaled so code 128 maps to 1.
-fn solve_polynomial(samples: &[Vec<u8>], times: &[f32], degree: usize) -> Result<Vec<[f32; 3]>> {
+fn solve_polynomial(samples: &[Vec<u8>], times: &[f32], degree: usize, joint: bool) -> Result<Vec<[f32; 3]>> {
     if !(3..=9).contains(&degree) {
         return Err(Error::Usage(format!("polynomial response degree must be 3..=9, got {degree}")));
     }
     let n = samples[0].len() / 3;
     let unknowns = degree; // a_0 .. a_{degree-1}; a_degree = 1 - sum of the others
     let mut out = vec![[0.0f32; 3]; CODES];
-    for c in 0..3 {
+    let fits: Vec<Vec<usize>> = if joint { vec![vec![0, 1, 2]] } else { (0..3).map(|c| vec![c]).collect() };
+    for channels in fits {
         let (mut a, mut b) = (Vec::new(), Vec::new());
-        for i in 0..n {
+        for (i, c) in (0..n).flat_map(|i| channels.iter().map(move |&c| (i, c))) {
             for (j, k) in (0..samples.len()).flat_map(|j| (j + 1..samples.len()).map(move |k| (j, k))) {
                 let (zl, zh) = (samples[j][i * 3 + c], samples[k][i * 3 + c]);
                 let w = data_weight(zl).min(data_weight(zh));
@@ -287,7 +298,9 @@ fn solve_polynomial(samples: &[Vec<u8>], times: &[f32], degree: usize) -> Result
         }
         let k = v[128];
         for z in 0..CODES {
-            out[z][c] = (v[z] / k) as f32;
+            for &c in &channels {
+                out[z][c] = (v[z] / k) as f32;
+            }
         }
     }
     Ok(out)
