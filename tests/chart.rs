@@ -233,3 +233,57 @@ fn bracketed_captures_are_white_balanced_within_two_percent_of_the_linear_truth(
         assert!(cast < 0.02, "{name}: gains {:?} are {:.2} % off the linear truth's", r.gains, cast * 100.0);
     }
 }
+
+// Pixels clipped in every bracket (the merge's mask, not the file's maximum): the white patch
+// marked so is left out of the gains, which still undo the light, and a warning names it.
+#[test]
+fn a_white_patch_clipped_in_every_bracket_is_left_out_of_the_gains() {
+    let light = [1.4f32, 1.0, 0.7];
+    let (photo, truth) = chart_photo(&ChartShot { light, noise: 0.0, ..Default::default() }).expect("draw");
+    let reference = Reference::classic().expect("reference");
+    // Mark white 9.5 (patch 18) clipped and spoil its values the way a clipped pixel's lower
+    // bound would (too dark and too neutral): only the mask can tell.
+    let inv = swatch::cv::perspective_transform(truth, reference.patch_area_corners()).expect("inverse");
+    let (x0, y0, s) = reference.patch_square(18);
+    let mut spoilt = photo.clone();
+    let mut clipped = Mask::filled(photo.width, photo.height, false);
+    for y in 0..photo.height {
+        for x in 0..photo.width {
+            let [u, v] = swatch::cv::project(&inv, x as f64 + 0.5, y as f64 + 0.5).map(|c| c as f32);
+            if (x0 - 0.2..x0 + s + 0.2).contains(&u) && (y0 - 0.2..y0 + s + 0.2).contains(&v) {
+                clipped.inside[y * photo.width + x] = true;
+                *spoilt.get_mut(x, y) = [0.5; 3];
+            }
+        }
+    }
+    let out = detect(&spoilt, Some(&clipped));
+    let r = out.reading.expect("found");
+    println!("gains {:?}, neutrals used {}, warnings {:?}", r.gains, r.neutrals_used, out.warnings);
+    assert_eq!(r.neutrals_used, 5, "the clipped white must be left out");
+    assert!(cast_left(r.gains, light) < 0.01, "gains {:?}", r.gains);
+    assert!(out.warnings.iter().any(|w| w.contains("white 9.5") && w.contains("left out")), "{:?}", out.warnings);
+}
+
+// `[chart] corners` are the 24-patch area's corners; the old reading (the card box, 0.25 chart
+// units further out on every side) cannot be told apart from a slightly generous patch area,
+// so it is not: such corners are read as the patch area. The patches are still read inside
+// their squares (the 30 % inset covers the 3 % difference), so an old capture.toml gets the
+// same gains, within 0.5 %.
+#[test]
+fn corners_given_as_the_old_card_box_still_read_the_patches() {
+    let light = [1.3f32, 1.0, 0.6];
+    let (photo, truth) = chart_photo(&ChartShot { light, rotation_deg: 20.0, ..Default::default() }).expect("draw");
+    let reference = Reference::classic().expect("reference");
+    let settings = ChartSettings::default();
+    let to_image = swatch::cv::perspective_transform(reference.patch_area_corners(), truth).expect("h");
+    let card_box = reference.box_corners().map(|[u, v]| swatch::cv::project(&to_image, f64::from(u), f64::from(v)).map(|c| c as f32));
+    let patch_area = read_chart(&photo, None, truth, CornerSource::Given, &reference, &settings, Path::new("patch area")).expect("read");
+    let old = read_chart(&photo, None, card_box, CornerSource::Given, &reference, &settings, Path::new("card box")).expect("read");
+    let (a, b) = (patch_area.reading.expect("patch area read"), old.reading.expect("card box read"));
+    println!("gains at the patch area {:?}, at the card box {:?}", a.gains, b.gains);
+    assert_eq!(b.corners, card_box, "the given corners are kept as given");
+    for c in 0..3 {
+        assert!((a.gains[c] / b.gains[c] - 1.0).abs() < 0.005, "gains {:?} vs {:?}", a.gains, b.gains);
+    }
+    assert!(cast_left(b.gains, light) < 0.01, "gains {:?}", b.gains);
+}
