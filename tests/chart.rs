@@ -124,6 +124,16 @@ fn the_homography_fit_recovers_a_known_map() {
     assert!(fit_homography(&from[..3], &to[..3]).is_none(), "three points do not fix a homography");
 }
 
+/// The chart found, white 9.5 left out of the gains with a warning naming it, and the gains
+/// undoing `light` within 1 % from the other five neutrals.
+fn assert_white_left_out(out: &ChartOutcome, light: [f32; 3]) {
+    let r = out.reading.as_ref().expect("found");
+    println!("gains {:?}, neutrals used {}, warnings {:?}", r.gains, r.neutrals_used, out.warnings);
+    assert_eq!(r.neutrals_used, 5, "the clipped white must be left out");
+    assert!(cast_left(r.gains, light) < 0.01, "gains {:?}", r.gains);
+    assert!(out.warnings.iter().any(|w| w.contains("white 9.5") && w.contains("left out")), "{:?}", out.warnings);
+}
+
 // A merged exemplar whose white patch sits at the file's maximum (clipped): the white patch is
 // left out of the gains, which still undo the light; a plain 8-bit reading would have set them
 // from the clipped (too neutral) white.
@@ -135,11 +145,7 @@ fn a_clipped_white_patch_does_not_set_the_gains() {
     let k = 1.0 / (0.75 * 1.4);
     photo.pixels.iter_mut().for_each(|p| p.iter_mut().for_each(|c| *c = (*c * k).min(1.0)));
     let out = detect(&photo, None);
-    let r = out.reading.expect("found");
-    println!("gains {:?}, neutrals used {}, warnings {:?}", r.gains, r.neutrals_used, out.warnings);
-    assert_eq!(r.neutrals_used, 5, "the clipped white must be left out");
-    assert!(cast_left(r.gains, light) < 0.01, "gains {:?}", r.gains);
-    assert!(out.warnings.iter().any(|w| w.contains("white 9.5") && w.contains("left out")), "{:?}", out.warnings);
+    assert_white_left_out(&out, light);
 }
 
 // A neutral row that no single set of gains makes grey (neutral 5 tinted): the gains are used,
@@ -257,11 +263,7 @@ fn a_white_patch_clipped_in_every_bracket_is_left_out_of_the_gains() {
         }
     }
     let out = detect(&spoilt, Some(&clipped));
-    let r = out.reading.expect("found");
-    println!("gains {:?}, neutrals used {}, warnings {:?}", r.gains, r.neutrals_used, out.warnings);
-    assert_eq!(r.neutrals_used, 5, "the clipped white must be left out");
-    assert!(cast_left(r.gains, light) < 0.01, "gains {:?}", r.gains);
-    assert!(out.warnings.iter().any(|w| w.contains("white 9.5") && w.contains("left out")), "{:?}", out.warnings);
+    assert_white_left_out(&out, light);
 }
 
 // `[chart] corners` are the 24-patch area's corners; the old reading (the card box, 0.25 chart
