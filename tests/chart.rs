@@ -124,6 +124,16 @@ fn the_homography_fit_recovers_a_known_map() {
     assert!(fit_homography(&from[..3], &to[..3]).is_none(), "three points do not fix a homography");
 }
 
+/// The chart found, white 9.5 left out of the gains with a warning naming it, and the gains
+/// undoing `light` within 1 % from the other five neutrals.
+fn assert_white_left_out(out: &ChartOutcome, light: [f32; 3]) {
+    let r = out.reading.as_ref().expect("found");
+    println!("gains {:?}, neutrals used {}, warnings {:?}", r.gains, r.neutrals_used, out.warnings);
+    assert_eq!(r.neutrals_used, 5, "the clipped white must be left out");
+    assert!(cast_left(r.gains, light) < 0.01, "gains {:?}", r.gains);
+    assert!(out.warnings.iter().any(|w| w.contains("white 9.5") && w.contains("left out")), "{:?}", out.warnings);
+}
+
 // A merged exemplar whose white patch sits at the file's maximum (clipped): the white patch is
 // left out of the gains, which still undo the light; a plain 8-bit reading would have set them
 // from the clipped (too neutral) white.
@@ -135,11 +145,7 @@ fn a_clipped_white_patch_does_not_set_the_gains() {
     let k = 1.0 / (0.75 * 1.4);
     photo.pixels.iter_mut().for_each(|p| p.iter_mut().for_each(|c| *c = (*c * k).min(1.0)));
     let out = detect(&photo, None);
-    let r = out.reading.expect("found");
-    println!("gains {:?}, neutrals used {}, warnings {:?}", r.gains, r.neutrals_used, out.warnings);
-    assert_eq!(r.neutrals_used, 5, "the clipped white must be left out");
-    assert!(cast_left(r.gains, light) < 0.01, "gains {:?}", r.gains);
-    assert!(out.warnings.iter().any(|w| w.contains("white 9.5") && w.contains("left out")), "{:?}", out.warnings);
+    assert_white_left_out(&out, light);
 }
 
 // A neutral row that no single set of gains makes grey (neutral 5 tinted): the gains are used,
@@ -202,4 +208,84 @@ fn a_refused_candidate_keeps_its_corners_and_reason() {
         assert!(!c.accepted && c.reason.starts_with("refused") && c.corners.iter().flatten().all(|v| v.is_finite()), "{c:?}");
     }
     assert!(out.warnings[0].contains("none accepted"), "{:?}", out.warnings);
+}
+
+// The path-traced bracketed captures of ../shared/data/brackets_dev (JPEG brackets through an
+// S-shaped camera curve, a colour cast): merged as `swatch process` merges them (aligned, the
+// per-capture response), the chart's gains are within 2 % of those that neutralise the grey
+// row (white 9.5 to neutral 3.5) of the *linear* truth read at the same corners. With one
+// response shape per channel they were 2.6-3.8 % off (benches/chart.rs prints both).
+#[test]
+fn bracketed_captures_are_white_balanced_within_two_percent_of_the_linear_truth() {
+    let shared = crate::need_shared!();
+    let reference = Reference::classic().expect("reference");
+    for name in ["brk_ellipsoid_sky", "brk_torus_esplanade", "brk_roundbox_workshop"] {
+        let dir = shared.join("data/brackets_dev").join(name);
+        let mut set = swatch::hdr::read_brackets(&dir.join("exemplar"), &Default::default()).expect("brackets");
+        swatch::hdr::align::align(&mut set, &Default::default()).expect("align");
+        let response = swatch::hdr::calibrate_response(&set).expect("response");
+        let merged = swatch::hdr::merge(&set, Some(&response), &Default::default()).expect("merge");
+        let out = detect(&merged.image, Some(&merged.clipped));
+        let r = out.reading.unwrap_or_else(|| panic!("{name}: chart not found: {:?}", out.warnings));
+        let sensor = swatch::io::read_radiance(&dir.join("truth/exemplar_sensor_per_second.exr")).expect("linear truth");
+        let truth = swatch::chart::read_patches(&sensor, None, r.corners, &reference, 0.3).expect("patches");
+        let ideal: [f32; 3] = std::array::from_fn(|c| {
+            let num: f32 = (18..23).map(|i| reference.patches[i].linear()[c] * truth[i].median[c]).sum();
+            let den: f32 = (18..23).map(|i| truth[i].median[c].powi(2)).sum();
+            num / den
+        });
+        let cast = (0..3).map(|c| (r.gains[c] / (ideal[c] / ideal[1]) - 1.0).abs()).fold(0.0, f32::max);
+        println!("{name}: gains {:.4?}, linear truth's {:.4?}: {:.2} % off", r.gains, ideal.map(|v| v / ideal[1]), cast * 100.0);
+        assert!(cast < 0.02, "{name}: gains {:?} are {:.2} % off the linear truth's", r.gains, cast * 100.0);
+    }
+}
+
+// Pixels clipped in every bracket (the merge's mask, not the file's maximum): the white patch
+// marked so is left out of the gains, which still undo the light, and a warning names it.
+#[test]
+fn a_white_patch_clipped_in_every_bracket_is_left_out_of_the_gains() {
+    let light = [1.4f32, 1.0, 0.7];
+    let (photo, truth) = chart_photo(&ChartShot { light, noise: 0.0, ..Default::default() }).expect("draw");
+    let reference = Reference::classic().expect("reference");
+    // Mark white 9.5 (patch 18) clipped and spoil its values the way a clipped pixel's lower
+    // bound would (too dark and too neutral): only the mask can tell.
+    let inv = swatch::cv::perspective_transform(truth, reference.patch_area_corners()).expect("inverse");
+    let (x0, y0, s) = reference.patch_square(18);
+    let mut spoilt = photo.clone();
+    let mut clipped = Mask::filled(photo.width, photo.height, false);
+    for y in 0..photo.height {
+        for x in 0..photo.width {
+            let [u, v] = swatch::cv::project(&inv, x as f64 + 0.5, y as f64 + 0.5).map(|c| c as f32);
+            if (x0 - 0.2..x0 + s + 0.2).contains(&u) && (y0 - 0.2..y0 + s + 0.2).contains(&v) {
+                clipped.inside[y * photo.width + x] = true;
+                *spoilt.get_mut(x, y) = [0.5; 3];
+            }
+        }
+    }
+    let out = detect(&spoilt, Some(&clipped));
+    assert_white_left_out(&out, light);
+}
+
+// `[chart] corners` are the 24-patch area's corners; the old reading (the card box, 0.25 chart
+// units further out on every side) cannot be told apart from a slightly generous patch area,
+// so it is not: such corners are read as the patch area. The patches are still read inside
+// their squares (the 30 % inset covers the 3 % difference), so an old capture.toml gets the
+// same gains, within 0.5 %.
+#[test]
+fn corners_given_as_the_old_card_box_still_read_the_patches() {
+    let light = [1.3f32, 1.0, 0.6];
+    let (photo, truth) = chart_photo(&ChartShot { light, rotation_deg: 20.0, ..Default::default() }).expect("draw");
+    let reference = Reference::classic().expect("reference");
+    let settings = ChartSettings::default();
+    let to_image = swatch::cv::perspective_transform(reference.patch_area_corners(), truth).expect("h");
+    let card_box = reference.box_corners().map(|[u, v]| swatch::cv::project(&to_image, f64::from(u), f64::from(v)).map(|c| c as f32));
+    let patch_area = read_chart(&photo, None, truth, CornerSource::Given, &reference, &settings, Path::new("patch area")).expect("read");
+    let old = read_chart(&photo, None, card_box, CornerSource::Given, &reference, &settings, Path::new("card box")).expect("read");
+    let (a, b) = (patch_area.reading.expect("patch area read"), old.reading.expect("card box read"));
+    println!("gains at the patch area {:?}, at the card box {:?}", a.gains, b.gains);
+    assert_eq!(b.corners, card_box, "the given corners are kept as given");
+    for c in 0..3 {
+        assert!((a.gains[c] / b.gains[c] - 1.0).abs() < 0.005, "gains {:?} vs {:?}", a.gains, b.gains);
+    }
+    assert!(cast_left(b.gains, light) < 0.01, "gains {:?}", b.gains);
 }
