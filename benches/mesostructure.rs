@@ -117,6 +117,11 @@ fn devset_case(dir: &Path, out: Option<&Path>) {
         tm.quality_ms / 1e3,
         q.texture_tv_distance
     );
+    let o = &q.orientation;
+    println!(
+        "{:<22} orientation: measured {:.1} deg, rotated by {:.1} (exemplar anisotropy {:.3}, photo {:.3}, lighting {:.3})",
+        "", o.measured_deg, o.rotation_deg, o.exemplar_anisotropy, o.photo_anisotropy, o.lighting_anisotropy
+    );
     for w in &m.warnings {
         println!("  warning: {w}");
     }

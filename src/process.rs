@@ -499,6 +499,17 @@ fn mesostructure_json(m: Option<&(Mesostructure, Option<crate::brdf::Brdf>)>, ap
             "exemplar_resampled_by": q.scale.factor,
             "exemplar_scale_measured": q.scale.measured,
             "exemplar_scale_px": q.exemplar_scale_px,
+            "orientation": {
+                "measured_deg": q.orientation.measured_deg,
+                "exemplar_rotated_by_deg": q.orientation.rotation_deg,
+                "photo_anisotropy": q.orientation.photo_anisotropy,
+                "exemplar_anisotropy": q.orientation.exemplar_anisotropy,
+                "lighting_anisotropy": q.orientation.lighting_anisotropy,
+                "convention": format!(
+                    "degrees counter-clockwise, +x right, +y up the image; the exemplar is rotated only when its anisotropy is at least {}",
+                    mesostructure::orientation::ANISOTROPY_MIN
+                ),
+            },
             "highlight_tilt_deg": q.highlight_tilt_deg,
             "texture_vs_master_slope_tv": q.texture_tv_distance,
             "edge_statistic": {"master_tile": q.edges.tile, "texture": q.edges.texture, "exemplar": q.edges.exemplar},

@@ -726,16 +726,16 @@ mod synthesis {
         let rms_synth = rms_slope(&m.tile_normals);
         let tv = slope_histogram_distance(&tn, &m.tile_normals);
         let tilt_tile = angle_deg(mean_normal(&m.tile_normals), mean_normal(&tn));
-        let tilt_texture = angle_deg(mean_normal(&m.large.normals), Vec3::Z);
+        let tilt_texture = angle_deg(mean_normal(&m.large.normals), mean_normal(&tn));
         eprintln!(
-            "mean normal: tile {tilt_tile:.2} deg from the truth's, texture {tilt_texture:.2} deg from +z; resampled by {:.3}; \
+            "mean normal: tile {tilt_tile:.2} deg from the truth's, texture {tilt_texture:.2} deg from the truth's; resampled by {:.3}; \
              texture-vs-tile slope TV {:.3}; edges tile {:.2} texture {:.2} exemplar {:.2}",
             q.scale.factor, q.texture_tv_distance, q.edges.tile, q.edges.texture, q.edges.exemplar
         );
         // Copied tangent-space normals of a flat source: no tilt (the sphere crop tilted them by
-        // the highlight's angle), and the tileable texture's mean slope is 0 by construction.
+        // the highlight's angle); the tileable texture keeps the tile's slope distribution.
         assert!(tilt_tile < 2.0, "tile mean normal {tilt_tile} deg off");
-        assert!(tilt_texture < 0.5, "texture mean normal {tilt_texture} deg off +z");
+        assert!(tilt_texture < 2.0, "texture mean normal {tilt_texture} deg off the truth's");
         // The photo is the exemplar at 1:1: the measured scale says so.
         assert!((q.scale.factor - 1.0).abs() < 0.15, "resampled by {}", q.scale.factor);
         assert!(f64::from(q.texture_tv_distance) < 0.15, "texture vs tile TV {}", q.texture_tv_distance);
@@ -757,6 +757,107 @@ mod synthesis {
         assert!((rms_synth / rms_truth - 1.0).abs() < 0.15, "RMS slope {rms_synth} vs {rms_truth}");
         assert!(tv < 0.15, "slope histogram distance {tv}");
         assert!(m.warnings.is_empty(), "matched exemplar warned: {:?}", m.warnings);
+        // leather_pebble is isotropic: its orientation is measured, it is not rotated.
+        let o = &q.orientation;
+        eprintln!("orientation: measured {:.1} deg, exemplar anisotropy {:.3}, photo {:.3}", o.measured_deg, o.exemplar_anisotropy, o.photo_anisotropy);
+        assert!(o.measured_deg.is_finite() && o.exemplar_anisotropy < swatch::mesostructure::orientation::ANISOTROPY_MIN, "{o:?}");
+        assert_eq!(o.rotation_deg, 0.0);
+    }
+
+    #[test]
+    fn rotated_maps_turn_the_height_field_and_its_normals_together() {
+        // h(x, y) = a sin(k x) (x right, y up) has normals normalize(-a k cos(k x), 0, 1); the map
+        // turned by phi is h(R(-phi) p), whose normal at p is R(phi) applied to the gradient there.
+        let (w, h, a, k) = (200usize, 160usize, 4.0f32, std::f32::consts::TAU / 40.0);
+        let (cx, cy) = ((w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0);
+        let normal_of = |x: f32| Vec3::new(-a * k * (k * x).cos(), 0.0, 1.0).normalize();
+        let normals: Vec<Vec3> = (0..w * h).map(|i| normal_of((i % w) as f32 - cx)).collect();
+        let occlusion: Vec<f32> = (0..w * h).map(|i| 0.5 + 0.5 * (k * ((i % w) as f32 - cx)).sin()).collect();
+        let ex = MesoExemplar { name: "ramp".into(), width: w, height: h, normals, occlusion };
+        // Unturned it is the plain window.
+        let (n0, o0) = ex.rotated_window((99.5, 79.5), 32, 24, 0.0).unwrap();
+        let (n1, o1) = ex.window(84, 68, 32, 24).unwrap();
+        assert!(n0.iter().zip(&n1).all(|(a, b)| (*a - *b).length() < 1e-6));
+        assert!(o0.iter().zip(&o1).all(|(a, b)| (a - b).abs() < 1e-6));
+        for phi in [30.0f32, -50.0, 90.0] {
+            let (ww, wh) = (64usize, 48usize);
+            let (n, o) = ex.rotated_window((cx, cy), ww, wh, phi).unwrap();
+            let (sin, cos) = phi.to_radians().sin_cos();
+            let mut worst = 0.0f32;
+            for j in 0..wh {
+                for i in 0..ww {
+                    let (u, v) = (i as f32 - (ww as f32 - 1.0) / 2.0, (wh as f32 - 1.0) / 2.0 - j as f32);
+                    let x = u * cos + v * sin; // the x of R(-phi) (u, v)
+                    let g = normal_of(x);
+                    let want = Vec3::new(g.x * cos - g.y * sin, g.x * sin + g.y * cos, g.z);
+                    worst = worst.max(angle_deg(n[j * ww + i], want));
+                    assert!((o[j * ww + i] - (0.5 + 0.5 * (k * x).sin())).abs() < 0.01);
+                }
+            }
+            eprintln!("turned by {phi} deg: worst normal {worst:.3} deg from the closed form");
+            assert!(worst < 0.5, "turned by {phi}: {worst} deg");
+        }
+        // The whole map turned: the largest square inside it, and nothing read across an edge.
+        let r = ex.rotated(45.0).unwrap();
+        assert_eq!(r.width, ((h as f32 - 1.0) / std::f32::consts::SQRT_2).floor() as usize + 1);
+        assert_eq!(ex.rotated(0.0).unwrap().width, h);
+        let err = ex.rotated_window((10.0, 80.0), 32, 32, 30.0).unwrap_err().to_string();
+        assert!(err.contains("not inside") && err.contains("ramp"), "{err}");
+        assert!(ex.rotated(f32::NAN).is_err());
+    }
+
+    #[test]
+    fn anisotropy_of_stripes_and_of_a_grid() {
+        use swatch::mesostructure::orientation::anisotropy;
+        let n = 96usize;
+        for alpha in [0.0f32, 30.0, -60.0] {
+            let (s, c) = alpha.to_radians().sin_cos();
+            // Stripes varying along (cos, sin) (y up): all gradients along alpha.
+            let v: Vec<f32> = (0..n * n)
+                .map(|i| {
+                    let (x, y) = ((i % n) as f32, -((i / n) as f32));
+                    (0.4 * (x * c + y * s)).sin()
+                })
+                .collect();
+            let a = anisotropy(n, n, &v).unwrap();
+            let (modulus, dir) = ((a[0] * a[0] + a[1] * a[1]).sqrt(), 0.5 * a[1].atan2(a[0]).to_degrees());
+            eprintln!("stripes at {alpha}: anisotropy {modulus:.3} at {dir:.2} deg");
+            assert!(modulus > 0.97 && (dir - alpha).abs() < 1.0, "{modulus} at {dir} for {alpha}");
+        }
+        let grid: Vec<f32> = (0..n * n).map(|i| (0.4 * (i % n) as f32).sin() + (0.4 * (i / n) as f32).sin()).collect();
+        let a = anisotropy(n, n, &grid).unwrap();
+        assert!((a[0] * a[0] + a[1] * a[1]).sqrt() < 0.05, "grid {a:?}");
+        assert!(anisotropy(4, 4, &[0.0; 16]).is_err() && anisotropy(8, 8, &[1.0; 64]).is_err());
+    }
+
+    #[test]
+    fn an_anisotropic_exemplar_is_turned_to_the_photo() {
+        // fabric_ribbed photographed turned 30 deg counter-clockwise: the synthesis must measure
+        // the angle, rotate the exemplar (normals with it), and get closer slopes than unturned.
+        let integ = integrator();
+        let ex = exemplar("fabric_ribbed");
+        let (w, h) = (128, 128);
+        let (tn, to) = ex.rotated_window((255.5, 255.5), w, h, 30.0).unwrap();
+        let tile = photo(&integ, &tn, &to, w, h);
+        let settings = SynthesisSettings { large_size: 128, joint_brdf: false, ..SynthesisSettings::default() };
+        let m = synthesize(&tile, &BRDF, &integ, &ex, &settings).unwrap();
+        check_finite(&m);
+        let fixed = synthesize(&tile, &BRDF, &integ, &ex, &SynthesisSettings { orient: false, ..settings.clone() }).unwrap();
+        let o = &m.quality.orientation;
+        let tv = |n: &[Vec3]| slope_tv_distance(n, &tn);
+        eprintln!(
+            "true 30 deg: measured {:.1} (exemplar anisotropy {:.3}, photo {:.3}, lighting {:.3}); TV tile {:.3} vs {:.3} unturned, \
+             texture {:.3} vs {:.3}; re-render {:.3} vs {:.3}; warnings {:?}",
+            o.measured_deg, o.exemplar_anisotropy, o.photo_anisotropy, o.lighting_anisotropy, tv(&m.tile_normals),
+            tv(&fixed.tile_normals), tv(&m.large.normals), tv(&fixed.large.normals), m.quality.rerender_error,
+            fixed.quality.rerender_error, m.warnings
+        );
+        assert!((o.rotation_deg - 30.0).abs() < 5.0, "rotated by {} for 30", o.rotation_deg);
+        assert!(tv(&m.tile_normals) < tv(&fixed.tile_normals) && tv(&m.large.normals) < tv(&fixed.large.normals));
+        assert!(m.quality.rerender_error < fixed.quality.rerender_error);
+        let warning = m.warnings.iter().find(|w| w.contains("rotated by")).expect("a rotation warning");
+        assert!(warning.contains("fabric_ribbed") && warning.contains(&format!("{:.1}", o.rotation_deg)), "{warning}");
+        assert!(!fixed.warnings.iter().any(|w| w.contains("rotated by")) && fixed.quality.orientation.measured_deg.is_nan());
     }
 
     #[test]
@@ -946,12 +1047,25 @@ mod synthesis {
         assert!(big >= 8, "only {big} coherent pieces");
         assert!((rms_slope(&t.normals) / rms_slope(&tn) - 1.0).abs() < 0.1);
         // Output pixels stay close to the master pixels they were matched to (blending at seams
-        // and the removed mean slope move them: measured 3.0 deg on average), mean slope 0.
+        // and the slope matching move them), and the slopes keep the master's distribution and
+        // mean normal; with zero_mean_slope the mean normal is +z.
         let off: f32 = t.source.iter().enumerate().map(|(p, &(cx, cy))| angle_deg(t.normals[p], tn[cy as usize * mw + cx as usize])).sum::<f32>() / (n * n) as f32;
+        let tv = slope_tv_distance(&t.normals, &tn);
+        let unmatched = synthesize_tileable(mw, mh, &tn, &to, &TilingSettings { match_slopes: false, ..TilingSettings::default() }).unwrap();
+        let tv_unmatched = slope_tv_distance(&unmatched.normals, &tn);
+        let zero = synthesize_tileable(mw, mh, &tn, &to, &TilingSettings { zero_mean_slope: true, ..TilingSettings::default() }).unwrap();
+        eprintln!(
+            "mean angle from the matched master pixel {off:.2} deg; slope TV from the master {tv:.3} ({tv_unmatched:.3} unmatched); \
+             mean normal {:.2} deg from the master's (master {:.2} deg from +z), zero-mean texture {:.2} deg from +z",
+            angle_deg(mean_normal(&t.normals), mean_normal(&tn)), angle_deg(mean_normal(&tn), Vec3::Z), angle_deg(mean_normal(&zero.normals), Vec3::Z)
+        );
         assert!(off < 5.0, "mean angle from the matched master pixel {off} deg");
-        assert!(angle_deg(mean_normal(&t.normals), Vec3::Z) < 0.5);
-        // Without blending: a plain copy, up to one slope shift for the whole texture.
-        let copy = synthesize_tileable(mw, mh, &tn, &to, &TilingSettings { blend: false, ..TilingSettings::default() }).unwrap();
+        assert!(tv < 0.03 && tv < tv_unmatched, "slope TV {tv} from the master ({tv_unmatched} unmatched)");
+        assert!(angle_deg(mean_normal(&t.normals), mean_normal(&tn)) < 0.3);
+        assert!(angle_deg(mean_normal(&zero.normals), Vec3::Z) < 0.5);
+        // Without blending and matching: a plain copy, up to one slope shift for the whole texture.
+        let plain = TilingSettings { blend: false, match_slopes: false, zero_mean_slope: true, ..TilingSettings::default() };
+        let copy = synthesize_tileable(mw, mh, &tn, &to, &plain).unwrap();
         let shift = |p: usize| {
             let (cx, cy) = copy.source[p];
             let (a, b) = (slope(copy.normals[p]), slope(tn[cy as usize * mw + cx as usize]));
@@ -966,6 +1080,40 @@ mod synthesis {
         // Bad input is an error.
         assert!(synthesize_tileable(mw, mh, &tn[1..], &to, &TilingSettings::default()).is_err());
         assert!(synthesize_tileable(2, 2, &tn[..4], &to[..4], &TilingSettings::default()).is_err());
+    }
+
+    #[test]
+    fn sliced_transport_moves_slopes_onto_the_target_distribution() {
+        use swatch::mesostructure::tiling::match_slope_distribution;
+        // Gaussian slopes N(0, 0.2^2 I) moved onto N((0.1, -0.05), diag(0.3^2, 0.1^2)): the
+        // result has the target's mean and standard deviations (the optimal map of Gaussians is
+        // linear), and a texture that already has the target's slopes is left where it is.
+        let mut rng = swatch::synth::SplitMix64(9);
+        let mut gauss = || {
+            let (u, v) = (rng.uniform().max(1e-12), rng.uniform());
+            ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()) as f32
+        };
+        let from_slope = |x: f32, y: f32| Vec3::new(x, y, 1.0).normalize();
+        let src: Vec<Vec3> = (0..20000).map(|_| from_slope(0.2 * gauss(), 0.2 * gauss())).collect();
+        let target: Vec<Vec3> = (0..8000).map(|_| from_slope(0.1 + 0.3 * gauss(), -0.05 + 0.1 * gauss())).collect();
+        let out = match_slope_distribution(&src, &target, 16);
+        let stats = |n: &[Vec3]| {
+            let s: Vec<(f32, f32)> = n.iter().map(|&v| slope(v)).collect();
+            let m = |f: &dyn Fn(&(f32, f32)) -> f32| s.iter().map(f).sum::<f32>() / s.len() as f32;
+            let (mx, my) = (m(&|v| v.0), m(&|v| v.1));
+            (mx, my, m(&|v| (v.0 - mx).powi(2)).sqrt(), m(&|v| (v.1 - my).powi(2)).sqrt())
+        };
+        let (mx, my, sx, sy) = stats(&out);
+        eprintln!("after transport: mean ({mx:.4}, {my:.4}), sd ({sx:.4}, {sy:.4}); TV to target {:.3}, before {:.3}",
+            slope_tv_distance(&out, &target), slope_tv_distance(&src, &target));
+        assert!((mx - 0.1).abs() < 0.01 && (my + 0.05).abs() < 0.01, "mean ({mx}, {my})");
+        assert!((sx / 0.3 - 1.0).abs() < 0.05 && (sy / 0.1 - 1.0).abs() < 0.05, "sd ({sx}, {sy})");
+        assert!(slope_tv_distance(&out, &target) < 0.05);
+        // Rank-preserving: a slope field with the target's own values does not move.
+        let same = match_slope_distribution(&target, &target, 16);
+        let worst = same.iter().zip(&target).map(|(a, b)| (*a - *b).length()).fold(0.0f32, f32::max);
+        assert!(worst < 1e-5, "the target itself moved by {worst}");
+        assert_eq!(match_slope_distribution(&src, &[], 16), src);
     }
 
     #[test]

@@ -380,6 +380,10 @@ fn mesostructure_is_synthesised_only_when_the_capture_asks_for_it() {
     println!("mesostructure: {meso}");
     assert_eq!(meso["exemplar"], "leather_pebble");
     assert!(meso["quality"]["rerender_error"].as_f64().is_some_and(f64::is_finite));
+    // The orientation measured and what was done with it (issue 12 point 2).
+    let orientation = &meso["quality"]["orientation"];
+    assert!(orientation["measured_deg"].as_f64().is_some_and(|a| (-90.0..90.0).contains(&a)), "{orientation}");
+    assert!(orientation["exemplar_rotated_by_deg"].as_f64().is_some() && orientation["exemplar_anisotropy"].as_f64().is_some());
     // Both roughnesses, and which exports use which (issue 12 point 5).
     let top_m = m["brdf"]["roughness"].as_f64().expect("roughness");
     assert!(meso["brdf"]["roughness_apparent"].as_f64().is_some_and(|a| (a - top_m).abs() < 1e-6), "{}", meso["brdf"]);

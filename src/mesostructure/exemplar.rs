@@ -108,6 +108,60 @@ impl MesoExemplar {
         Ok(MesoExemplar { name: self.name.clone(), width: w, height: h, normals, occlusion })
     }
 
+    /// A `w x h` window of the map turned by `deg` degrees counter-clockwise (+x right, +y up
+    /// the image) about its centre `(cx, cy)` (column, row of texel centres): output texel
+    /// `(i, j)` at offset `(u, v) = (i - (w - 1) / 2, (h - 1) / 2 - j)` from the centre is the
+    /// bilinear blend of the map at offset `R(-deg) (u, v)`, with its normal's x, y turned by
+    /// `R(deg)` (the normals of the height field turned with it), renormalised. An error when any
+    /// sample lies outside the map (the maps do not tile). At `deg = 0`, with `cx - (w - 1) / 2` and
+    /// `cy - (h - 1) / 2` whole, it is [`MesoExemplar::window`] (up to rounding).
+    pub fn rotated_window(&self, (cx, cy): (f32, f32), w: usize, h: usize, deg: f32) -> Result<(Vec<Vec3>, Vec<f32>)> {
+        let (sin, cos) = deg.to_radians().sin_cos();
+        let (hw, hh) = ((w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0);
+        let (maxc, maxr) = ((self.width - 1) as f32, (self.height - 1) as f32);
+        let reach_x = hw * cos.abs() + hh * sin.abs();
+        let reach_y = hw * sin.abs() + hh * cos.abs();
+        let eps = 1e-3;
+        if w == 0 || h == 0 || !(cx - reach_x >= -eps && cx + reach_x <= maxc + eps && cy - reach_y >= -eps && cy + reach_y <= maxr + eps) {
+            return Err(Error::Usage(format!(
+                "a {w}x{h} window turned by {deg} deg about ({cx}, {cy}) is not inside exemplar '{}' ({}x{}): the maps do not tile",
+                self.name, self.width, self.height
+            )));
+        }
+        let (mut normals, mut occlusion) = (Vec::with_capacity(w * h), Vec::with_capacity(w * h));
+        for j in 0..h {
+            for i in 0..w {
+                let (u, v) = (i as f32 - hw, hh - j as f32);
+                let col = (cx + u * cos + v * sin).clamp(0.0, maxc);
+                let row = (cy - (-u * sin + v * cos)).clamp(0.0, maxr);
+                let (c0, r0) = ((col.floor() as usize).min(self.width.saturating_sub(2)), (row.floor() as usize).min(self.height.saturating_sub(2)));
+                let (c1, r1) = ((c0 + 1).min(self.width - 1), (r0 + 1).min(self.height - 1));
+                let (fx, fy) = (col - c0 as f32, row - r0 as f32);
+                let wts = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy];
+                let idx = [r0 * self.width + c0, r0 * self.width + c1, r1 * self.width + c0, r1 * self.width + c1];
+                let n = idx.iter().zip(wts).fold(Vec3::ZERO, |a, (&k, wt)| a + self.normals[k] * wt);
+                let o = idx.iter().zip(wts).fold(0.0, |a, (&k, wt)| a + self.occlusion[k] * wt);
+                normals.push(Vec3::new(n.x * cos - n.y * sin, n.x * sin + n.y * cos, n.z).normalize_or(Vec3::Z));
+                occlusion.push(o);
+            }
+        }
+        Ok((normals, occlusion))
+    }
+
+    /// The map turned by `deg` degrees counter-clockwise about its centre
+    /// ([`MesoExemplar::rotated_window`]), cut to the largest square that stays inside it at that
+    /// angle: side `floor((min(w, h) - 1) / (|cos| + |sin|)) + 1`.
+    pub fn rotated(&self, deg: f32) -> Result<MesoExemplar> {
+        if !deg.is_finite() {
+            return Err(Error::Usage(format!("exemplar '{}' cannot be rotated by {deg} deg", self.name)));
+        }
+        let (sin, cos) = deg.to_radians().sin_cos();
+        let side = ((self.width.min(self.height) as f32 - 1.0) / (cos.abs() + sin.abs()) + 1e-4).floor() as usize + 1;
+        let centre = ((self.width as f32 - 1.0) / 2.0, (self.height as f32 - 1.0) / 2.0);
+        let (normals, occlusion) = self.rotated_window(centre, side, side, deg)?;
+        Ok(MesoExemplar { name: self.name.clone(), width: side, height: side, normals, occlusion })
+    }
+
     fn clamped(&self, x: i64, y: i64) -> usize {
         let c = x.clamp(0, self.width as i64 - 1) as usize;
         let r = y.clamp(0, self.height as i64 - 1) as usize;

@@ -10,7 +10,7 @@ use glam::Vec3;
 
 use super::exemplar::MesoExemplar;
 use super::source::ShadingTable;
-use super::synthesis::{synthesize, Mesostructure, SynthesisSettings};
+use super::synthesis::{fitted_exemplar, synthesize, Mesostructure, SynthesisSettings};
 use crate::brdf::Brdf;
 use crate::error::{Error, Result};
 use crate::image::{luminance, RgbImage};
@@ -118,8 +118,8 @@ pub fn synthesize_jointly(
     if !settings.joint_brdf {
         return Ok((first, None));
     }
-    let resampled = exemplar.resampled(first.quality.scale.factor)?;
-    let fit = fit_microfacet_brdf(master_tile, brdf, integrator, &resampled)?;
+    let fitted = fitted_exemplar(exemplar, &first.quality)?;
+    let fit = fit_microfacet_brdf(master_tile, brdf, integrator, &fitted)?;
     let mut m = synthesize(master_tile, &fit.brdf, integrator, exemplar, settings)?;
     let (lo, hi) = (ROUGHNESS_GRID[0], ROUGHNESS_GRID[ROUGHNESS_GRID.len() - 1]);
     if fit.brdf.roughness <= lo || fit.brdf.roughness >= hi {

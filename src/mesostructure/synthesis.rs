@@ -2,7 +2,9 @@
 //! (flat, front-facing, strong highlight), in scanline order, find the source-tile pixel whose
 //! neighbourhood matches best and copy the exemplar's tangent-space normal and specular
 //! occlusion there. Before matching, the exemplar is resampled to the photo's measured feature
-//! scale ([`estimate_scale`]); after it, one voting step blends the copied pieces ([`vote`]).
+//! scale ([`estimate_scale`]) and, when it is anisotropic, turned to the photo's feature
+//! orientation ([`super::orientation::estimate_orientation`]); after it, one voting step blends
+//! the copied pieces ([`vote`]).
 //!
 //! **Matching space.** Photo and source are linear radiance from the same probe, so they are
 //! compared directly, after tone compression `c(v) = ln(1 + v / s)` per channel with `s` the
@@ -43,6 +45,7 @@ use rayon::prelude::*;
 
 use super::derive::{band_limited_scale_px, feature_scale_px, image_scale_px};
 use super::exemplar::MesoExemplar;
+use super::orientation::{estimate_orientation, OrientationEstimate, ROTATION_WARN_DEG};
 use super::source::{locate_highlight, render_flat, render_flat_source, ShadingTable, SourceTile};
 use super::stats::{edge_statistic, slope_tv_distance};
 use super::tiling::{synthesize_tileable, vote, SourceMaps, TileableTexture, TilingSettings};
@@ -119,6 +122,9 @@ pub struct SynthesisSettings {
     pub source_size: usize,
     /// Resample the exemplar to the master tile's measured feature scale ([`estimate_scale`]).
     pub resample: bool,
+    /// Turn an anisotropic exemplar to the master tile's feature orientation
+    /// ([`super::orientation::estimate_orientation`]).
+    pub orient: bool,
     /// Blend overlapping copied pieces (one texture-optimisation vote) in the master tile and
     /// the tileable texture.
     pub blend: bool,
@@ -144,6 +150,7 @@ impl Default for SynthesisSettings {
             search: Search::PatchMatch,
             source_size: 256,
             resample: true,
+            orient: true,
             blend: true,
             joint_brdf: true,
             normal_weight: 1.0,
@@ -174,6 +181,8 @@ pub struct SynthesisQuality {
     pub scale_ratio: f32,
     /// The scale measurement and the resampling it chose.
     pub scale: ScaleEstimate,
+    /// The orientation measurement and the rotation it chose.
+    pub orientation: OrientationEstimate,
     /// Feature scale of the exemplar's normal map after resampling, pixels.
     pub exemplar_scale_px: f32,
     /// Angle of the dominant highlight's sphere normal from the view direction, degrees.
@@ -224,8 +233,8 @@ pub struct Mesostructure {
     pub tile_normals: Vec<Vec3>,
     /// Master tile specular occlusion (rho_s scale in [0, 1]), row-major.
     pub tile_occlusion: Vec<f32>,
-    /// Texel `(col, row)` of the resampled exemplar (see `quality.scale.factor`) whose match
-    /// each master pixel copies (before blending).
+    /// Texel `(col, row)` of the resampled and rotated exemplar ([`fitted_exemplar`] of
+    /// `quality`) whose match each master pixel copies (before blending).
     pub tile_source: Vec<(u32, u32)>,
     /// The larger tileable texture synthesised from the master tile.
     pub large: TileableTexture,
@@ -640,6 +649,13 @@ pub fn estimate_scale(
     Ok(ScaleEstimate { factor: k.clamp(1.0 / MAX_RESAMPLE, MAX_RESAMPLE), measured: k, photo_scale_px, exemplar_scale_px })
 }
 
+/// `exemplar` as the synthesis that measured `quality` copied from it: resampled by
+/// `quality.scale.factor`, then rotated by `quality.orientation.rotation_deg`.
+pub fn fitted_exemplar(exemplar: &MesoExemplar, quality: &SynthesisQuality) -> Result<MesoExemplar> {
+    let resampled = if quality.scale.factor == 1.0 { exemplar.clone() } else { exemplar.resampled(quality.scale.factor)? };
+    if quality.orientation.rotated() { resampled.rotated(quality.orientation.rotation_deg) } else { Ok(resampled) }
+}
+
 /// Synthesises the master tile's normals and specular occlusion from `exemplar` (paper section
 /// 4), then a larger tileable texture from them, with quality figures and warnings.
 /// `master_tile` is linear radiance in the probe's units (see [`crop_master_tile`]).
@@ -680,7 +696,13 @@ pub fn synthesize(
     }
 
     let t0 = Instant::now();
-    let table = ShadingTable::for_normals(integrator, brdf.roughness, &exemplar.normals);
+    // A rotation turns the normals' (x, y): the table covers their largest radius when it may.
+    let table = if settings.orient {
+        let radius = exemplar.normals.iter().fold(0.0f32, |e, n| e.max(n.truncate().length()));
+        ShadingTable::new(integrator, brdf.roughness, radius + 0.02)
+    } else {
+        ShadingTable::for_normals(integrator, brdf.roughness, &exemplar.normals)
+    };
     let highlight = locate_highlight(integrator, brdf)?;
     let highlight_tilt_deg = highlight.z.clamp(-1.0, 1.0).acos().to_degrees();
     let t_app = compress(master_tile, s);
@@ -691,6 +713,12 @@ pub fn synthesize(
         ScaleEstimate { factor: 1.0, measured: f32::NAN, photo_scale_px: f32::NAN, exemplar_scale_px: f32::NAN }
     };
     let resampled = if scale.factor == 1.0 { exemplar.clone() } else { exemplar.resampled(scale.factor)? };
+    let orientation = if settings.orient {
+        estimate_orientation(&t_lum, tw, th, &resampled, &table, brdf, s)?
+    } else {
+        OrientationEstimate::not_estimated()
+    };
+    let resampled = if orientation.rotated() { resampled.rotated(orientation.rotation_deg)? } else { resampled };
     let exemplar_scale = feature_scale_px(exemplar.width, exemplar.height, &exemplar.normals)? * scale.factor;
     let side = settings.neighbourhood.side(exemplar_scale);
     let r = (side / 2) as i64;
@@ -796,6 +824,13 @@ pub fn synthesize(
              {flat_baseline_error:.2} for a flat surface, match error {match_error:.2}): exemplar '{name}' may not fit"
         ));
     }
+    if orientation.rotated() && orientation.rotation_deg.abs() >= ROTATION_WARN_DEG {
+        warnings.push(format!(
+            "the master tile's features are turned {:.0} deg (counter-clockwise) from those of exemplar '{name}' \
+             (anisotropy {:.2} of the exemplar, {:.2} of the photo): the exemplar was rotated by {:.1} deg before matching",
+            orientation.rotation_deg, orientation.exemplar_anisotropy, orientation.photo_anisotropy, orientation.rotation_deg
+        ));
+    }
     if highlight_tilt_deg > HIGHLIGHT_TILT_LIMIT_DEG {
         warnings.push(format!(
             "the dominant highlight is {highlight_tilt_deg:.0} deg from the view direction, so a flat front-facing master \
@@ -838,6 +873,7 @@ pub fn synthesize(
             source_scale_px,
             scale_ratio: photo_scale_px / source_scale_px,
             scale,
+            orientation,
             exemplar_scale_px: exemplar_scale,
             highlight_tilt_deg,
             texture_tv_distance,

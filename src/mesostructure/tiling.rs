@@ -5,7 +5,19 @@
 //! result tiles seamlessly); the correspondence is optimised PatchMatch-style (initialised
 //! with randomly placed blocks of the master tile, then sweeps of propagation from the
 //! neighbours and random search, in alternating scanline directions), copying the centre value (no blending, so normals are
-//! never averaged). Normals and occlusion are copied together, from one master pixel.
+//! never averaged). Normals and occlusion are copied together, from one master pixel. Then one
+//! voting step blends the copied pieces where they meet ([`vote`]), and the texture's slopes
+//! are moved onto the master tile's slope distribution by sliced optimal transport
+//! ([`match_slope_distribution`]): copying over-uses some parts of a 128 px tile and the vote
+//! narrows the slopes a little, both of which move the slope histogram away from the tile's.
+//!
+//! **Mean slope.** A periodic height field has zero mean slope, but the master tile, a piece of
+//! a non-periodic surface, has one (1.2-1.9 deg of tilt in the true normals of `meso_devset`,
+//! what a 128 px window of 10-15 px features gives). Shifting every slope by it
+//! ([`TilingSettings::zero_mean_slope`], off by default) moves the slope histogram by 0.07-0.15
+//! TV from the master tile's (a uniform shift of 0.02-0.04 is a sixth to a third of a
+//! 16-bin histogram's bin), more than all the rest of this step; by default the texture keeps
+//! the master tile's mean normal, i.e. the photographed patch's.
 
 use glam::Vec3;
 
@@ -25,11 +37,17 @@ pub struct TilingSettings {
     pub seed: u64,
     /// Blend the copied pieces where they meet (one voting step, see [`synthesize_tileable`]).
     pub blend: bool,
+    /// Move the texture's slopes onto the master tile's slope distribution
+    /// ([`match_slope_distribution`]).
+    pub match_slopes: bool,
+    /// Shift every slope so that the texture's mean slope is 0 (mean normal +z, see the module
+    /// doc); off keeps the master tile's mean normal.
+    pub zero_mean_slope: bool,
 }
 
 impl Default for TilingSettings {
     fn default() -> Self {
-        Self { size: 256, window: 9, iterations: 6, seed: 1, blend: true }
+        Self { size: 256, window: 9, iterations: 6, seed: 1, blend: true, match_slopes: true, zero_mean_slope: false }
     }
 }
 
@@ -180,9 +198,11 @@ pub fn synthesize_tileable(
     } else {
         (nnf.iter().map(|q| normals[src(q)]).collect(), nnf.iter().map(|q| occlusion[src(q)]).collect())
     };
+    let normals_out = if settings.match_slopes { match_slope_distribution(&normals_out, normals, SLOPE_MATCH_SLICES) } else { normals_out };
+    let normals_out = if settings.zero_mean_slope { without_mean_slope(&normals_out) } else { normals_out };
     Ok(TileableTexture {
         size: n,
-        normals: without_mean_slope(&normals_out),
+        normals: normals_out,
         occlusion: occlusion_out,
         source: nnf.iter().map(|&(x, y)| (x as u32, y as u32)).collect(),
     })
@@ -201,6 +221,55 @@ pub fn without_mean_slope(normals: &[Vec3]) -> Vec<Vec3> {
         .iter()
         .map(|n| Vec3::new(n.x / z(n) - mx as f32, n.y / z(n) - my as f32, 1.0).normalize_or(Vec3::Z))
         .collect()
+}
+
+/// Slices (projection directions) of the sliced optimal transport in [`synthesize_tileable`]:
+/// measured on `meso_devset` (README, mesostructure section), 16 bring the
+/// texture's slope histogram to within 0.012-0.013 TV of the master tile's (4: 0.025-0.058, 96:
+/// 0.002-0.006), its TV from the true normals then changes by under 0.005 with more.
+pub const SLOPE_MATCH_SLICES: usize = 16;
+
+/// The normals with their slopes `(n.x / n.z, n.y / n.z)` (see [`super::stats::slope`]) moved onto
+/// the distribution of `target`'s slopes by sliced optimal transport (Rabin, Peyre, Delon and
+/// Bernot 2011): for each of `slices` directions d (angles k x the golden ratio x pi, mod pi) every
+/// slope s is moved along d by the difference between the target's quantile and its own at its
+/// rank in `s . d`. Each step moves every slope as little as a 1-D transport can, by a monotone,
+/// hence smooth, function of its projection, so neighbouring texels stay neighbours and no edge is
+/// made. Normals rebuilt as `normalize(sx, sy, 1)`; an empty `target` leaves `normals` as they are.
+pub fn match_slope_distribution(normals: &[Vec3], target: &[Vec3], slices: usize) -> Vec<Vec3> {
+    use super::stats::slope;
+    if target.is_empty() || normals.is_empty() {
+        return normals.to_vec();
+    }
+    let mut s: Vec<(f32, f32)> = normals.iter().map(|&n| slope(n)).collect();
+    let t: Vec<(f32, f32)> = target.iter().map(|&n| slope(n)).collect();
+    let (ns, nt) = (s.len(), t.len());
+    let mut proj: Vec<(f32, u32)> = Vec::with_capacity(ns);
+    let mut tproj = vec![0.0f32; nt];
+    const GOLDEN: f64 = 0.618_033_988_749_895;
+    for k in 0..slices {
+        let a = ((k as f64 * GOLDEN).fract() * std::f64::consts::PI) as f32;
+        let (dx, dy) = (a.cos(), a.sin());
+        proj.clear();
+        proj.extend(s.iter().enumerate().map(|(i, v)| (v.0 * dx + v.1 * dy, i as u32)));
+        for (p, v) in tproj.iter_mut().zip(&t) {
+            *p = v.0 * dx + v.1 * dy;
+        }
+        tproj.sort_unstable_by(f32::total_cmp);
+        proj.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        for (rank, &(own, i)) in proj.iter().enumerate() {
+            // Mid-rank quantile of the target, linearly interpolated.
+            let u = ((rank as f64 + 0.5) / ns as f64 * nt as f64 - 0.5).clamp(0.0, (nt - 1) as f64);
+            let j = (u.floor() as usize).min(nt - 1);
+            let f = (u - j as f64) as f32;
+            let q = tproj[j] * (1.0 - f) + tproj[(j + 1).min(nt - 1)] * f;
+            let d = q - own;
+            let v = &mut s[i as usize];
+            v.0 += d * dx;
+            v.1 += d * dy;
+        }
+    }
+    s.iter().map(|&(x, y)| Vec3::new(x, y, 1.0).normalize_or(Vec3::Z)).collect()
 }
 
 /// The maps a correspondence points into: `width x height`, row-major.
