@@ -78,7 +78,7 @@ fn report(c: &DevCase, tile_n: &[glam::Vec3], texture: &[glam::Vec3], rerender: 
     let rms_t = rms_slope(&c.truth_n);
     println!(
         "{:<22} TV tile {:.3} texture {:.3} (random crop {:.3}) | RMS slope tile {:.2}x texture {:.2}x (truth {rms_t:.3}) | \
-         tilt tile {:.1} texture {:.1} deg (truth {:.1}) | re-render {rerender:.3} / flat {flat:.3} = {:.2} | \
+         tilt tile {:.1} texture {:.1} deg (truth {:.1}; texture {:.1} deg from the truth's mean normal) | re-render {rerender:.3} / flat {flat:.3} = {:.2} | \
          edge tile {:.2} texture {:.2} truth {:.2} | distinct {}/{} | scale {resampled_by:.2} (true {})",
         c.name,
         slope_tv_distance(tile_n, &c.truth_n),
@@ -89,6 +89,7 @@ fn report(c: &DevCase, tile_n: &[glam::Vec3], texture: &[glam::Vec3], rerender: 
         angle_deg(mean_normal(tile_n), glam::Vec3::Z),
         angle_deg(mean_normal(texture), glam::Vec3::Z),
         angle_deg(mean_normal(&c.truth_n), glam::Vec3::Z),
+        angle_deg(mean_normal(texture), mean_normal(&c.truth_n)),
         rerender / flat,
         edge_statistic(tw, th, tile_n),
         edge_statistic(n, n, texture),
@@ -109,10 +110,13 @@ fn devset_case(dir: &Path, out: Option<&Path>) {
     report(&c, &m.tile_normals, &m.large.normals, q.rerender_error.into(), q.flat_baseline_error.into(), q.scale.factor.into());
     let tm = &m.timings;
     println!(
-        "{:<22} {secs:.2} s (source + scale {:.2}, matching {:.2}, texture {:.2}, quality {:.2}); texture-vs-tile TV {:.3}",
+        "{:<22} {secs:.2} s (source + scale + orientation {:.2} (orientation {:.2}), matching {:.2} (PCA candidates {:.2}), texture {:.2}, \
+         quality {:.2}); texture-vs-tile TV {:.3}",
         "",
         tm.source_ms / 1e3,
+        tm.orientation_ms / 1e3,
         tm.matching_ms / 1e3,
+        tm.candidates_ms / 1e3,
         tm.large_ms / 1e3,
         tm.quality_ms / 1e3,
         q.texture_tv_distance

@@ -131,6 +131,8 @@ pub fn synthesize_jointly(
     }
     m.timings.source_ms += first.timings.source_ms;
     m.timings.matching_ms += first.timings.matching_ms;
+    m.timings.candidates_ms += first.timings.candidates_ms;
+    m.timings.orientation_ms += first.timings.orientation_ms;
     m.timings.large_ms += first.timings.large_ms;
     m.timings.quality_ms += first.timings.quality_ms;
     Ok((m, Some(fit.brdf)))

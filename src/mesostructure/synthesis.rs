@@ -213,6 +213,10 @@ pub struct SynthesisTimings {
     pub source_ms: f64,
     /// Matching the master tile.
     pub matching_ms: f64,
+    /// Of `matching_ms`: the PCA nearest-neighbour candidates of [`Search::PatchMatch`].
+    pub candidates_ms: f64,
+    /// Of `source_ms`: the orientation measurement.
+    pub orientation_ms: f64,
     /// The larger tileable texture.
     pub large_ms: f64,
     /// Quality figures (re-renders, scales).
@@ -391,11 +395,21 @@ impl Problem {
     }
 }
 
-/// Projects `v` on the PCA axes.
-fn project(v: &[f32], mean: &[f32], axes: &[Vec<f32>]) -> [f32; PCA_DIM] {
+/// The PCA axes interleaved for [`project`]: element j of axis k at `j * PCA_DIM + k` (axes
+/// beyond those given are 0).
+fn interleave_axes(axes: &[Vec<f32>], dim: usize) -> Vec<[f32; PCA_DIM]> {
+    (0..dim).map(|j| std::array::from_fn(|k| axes.get(k).and_then(|a| a.get(j)).copied().unwrap_or(0.0))).collect()
+}
+
+/// Projects `v` on the PCA axes (`interleaved` by [`interleave_axes`], `mean` the PCA mean): one
+/// pass over `v` accumulating all PCA_DIM coordinates at once.
+fn project(v: &[f32], mean: &[f32], interleaved: &[[f32; PCA_DIM]]) -> [f32; PCA_DIM] {
     let mut d = [0.0f32; PCA_DIM];
-    for (k, axis) in axes.iter().take(PCA_DIM).enumerate() {
-        d[k] = v.iter().zip(mean).zip(axis).map(|((x, m), a)| (x - m) * a).sum();
+    for ((x, m), a) in v.iter().zip(mean).zip(interleaved) {
+        let c = x - m;
+        for k in 0..PCA_DIM {
+            d[k] += c * a[k];
+        }
     }
     d
 }
@@ -415,6 +429,7 @@ fn pca_candidates(pb: &Problem, k: usize) -> Result<Vec<Vec<u32>>> {
         samples.extend_from_slice(&buf);
     }
     let (mean, axes) = cv::pca(&samples, dim, PCA_DIM)?;
+    let axes = interleave_axes(&axes, dim);
     let descs: Vec<[f32; PCA_DIM]> = valid
         .par_iter()
         .map_init(|| Vec::with_capacity(dim), |buf, &(x, y)| {
@@ -443,8 +458,10 @@ fn pca_candidates(pb: &Problem, k: usize) -> Result<Vec<Vec<u32>>> {
 
 /// Scanline synthesis with PCA candidates, coherence and random search; returns per target
 /// pixel the chosen source index.
-fn search_patchmatch(pb: &mut Problem, k: usize, seed: u64) -> Result<Vec<usize>> {
+fn search_patchmatch(pb: &mut Problem, k: usize, seed: u64, candidates_ms: &mut f64) -> Result<Vec<usize>> {
+    let t = Instant::now();
     let knn = pca_candidates(pb, k)?;
+    *candidates_ms = ms(t);
     let (tw, th, s) = (pb.tw as i64, pb.th as i64, pb.s as i64);
     let mut rng = SplitMix64(seed);
     let mut chosen = vec![0usize; pb.tw * pb.th];
@@ -713,12 +730,14 @@ pub fn synthesize(
         ScaleEstimate { factor: 1.0, measured: f32::NAN, photo_scale_px: f32::NAN, exemplar_scale_px: f32::NAN }
     };
     let resampled = if scale.factor == 1.0 { exemplar.clone() } else { exemplar.resampled(scale.factor)? };
+    let t_orient = Instant::now();
     let orientation = if settings.orient {
         estimate_orientation(&t_lum, tw, th, &resampled, &table, brdf, s)?
     } else {
         OrientationEstimate::not_estimated()
     };
     let resampled = if orientation.rotated() { resampled.rotated(orientation.rotation_deg)? } else { resampled };
+    let orientation_ms = ms(t_orient);
     let exemplar_scale = feature_scale_px(exemplar.width, exemplar.height, &exemplar.normals)? * scale.factor;
     let side = settings.neighbourhood.side(exemplar_scale);
     let r = (side / 2) as i64;
@@ -761,6 +780,7 @@ pub fn synthesize(
         t_app,
         s_app,
     };
+    let mut candidates_ms = 0.0;
     let chosen = match settings.search {
         Search::PatchMatch => {
             let k = match settings.candidates {
@@ -768,7 +788,7 @@ pub fn synthesize(
                 0 => 16,
                 k => k,
             };
-            search_patchmatch(&mut pb, k, settings.seed)?
+            search_patchmatch(&mut pb, k, settings.seed, &mut candidates_ms)?
         }
         Search::Exhaustive => search_exhaustive(&mut pb)?,
     };
@@ -880,6 +900,6 @@ pub fn synthesize(
             edges,
         },
         warnings,
-        timings: SynthesisTimings { source_ms, matching_ms, large_ms, quality_ms },
+        timings: SynthesisTimings { source_ms, matching_ms, candidates_ms, orientation_ms, large_ms, quality_ms },
     })
 }
