@@ -11,10 +11,8 @@
 use rayon::prelude::*;
 
 use super::exemplar::MesoExemplar;
-use super::source::ShadingTable;
-use crate::brdf::Brdf;
+use super::source::{FlatLook, TileLuminance};
 use crate::error::{Error, Result};
-use crate::image::luminance;
 
 /// Rotations tried by [`estimate_orientation`]: this many over [-90, 90) degrees (15 deg apart;
 /// the best is refined by a parabola through its neighbours).
@@ -120,21 +118,13 @@ fn window_centres(n: usize, m: usize, win: usize) -> Vec<(f32, f32)> {
 }
 
 /// Estimates by how much `exemplar` (already resampled to the photo's scale) must be rotated for
-/// its flat rendering with `table` and `brdf` to have the anisotropy of the master tile, whose
-/// compressed luminance (`ln(1 + v / s)`) is `photo_lum` (`tw x th`): the rendered anisotropy
+/// its flat rendering (`look`) to have the anisotropy of the master tile (`photo`): the rendered anisotropy
 /// `a(phi)` of up to four windows of the tile's size (at most 128 px) is measured at
 /// [`ROTATIONS`] rotations and the one nearest the photo's (Euclidean in the complex plane) is
 /// refined by a parabola. Rotates only an anisotropic exemplar ([`ANISOTROPY_MIN`]).
-pub fn estimate_orientation(
-    photo_lum: &[f32],
-    tw: usize,
-    th: usize,
-    exemplar: &MesoExemplar,
-    table: &ShadingTable,
-    brdf: &Brdf,
-    s: f32,
-) -> Result<OrientationEstimate> {
-    let photo = anisotropy(tw, th, photo_lum)?;
+pub fn estimate_orientation(photo: &TileLuminance<'_>, exemplar: &MesoExemplar, look: &FlatLook<'_>) -> Result<OrientationEstimate> {
+    let (tw, th) = (photo.width, photo.height);
+    let photo = anisotropy(tw, th, photo.values)?;
     let fits = |win: usize| (win as f32 - 1.0) * std::f32::consts::SQRT_2 + 3.0 <= exemplar.width.min(exemplar.height) as f32;
     let mut win = tw.min(th).min(128);
     while win > 16 && !fits(win) {
@@ -154,9 +144,7 @@ pub fn estimate_orientation(
             let mut sum = [0.0f32; 2];
             for &c in &centres {
                 let (n, o) = exemplar.rotated_window(c, win, win, deg)?;
-                let img = table.render(brdf, win, win, &n, &o)?;
-                let lum: Vec<f32> = img.pixels.iter().map(|&p| (luminance(p).max(0.0) / s).ln_1p()).collect();
-                let a = anisotropy(win, win, &lum)?;
+                let a = anisotropy(win, win, &look.luminance(win, win, &n, &o)?)?;
                 sum = [sum[0] + a[0], sum[1] + a[1]];
             }
             Ok(sum.map(|v| v / centres.len() as f32))

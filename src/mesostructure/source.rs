@@ -153,6 +153,38 @@ impl ShadingTable {
     }
 }
 
+/// How a flat rendering is compared with the photo: the shading `table`, the `brdf`, and the
+/// compression scale `s` of the matching space (`ln(1 + max(v, 0) / s)` per channel, then
+/// luminance, as the synthesis compresses the photo).
+#[derive(Clone, Copy, Debug)]
+pub struct FlatLook<'a> {
+    /// Shading of front-facing normals.
+    pub table: &'a ShadingTable,
+    /// The BRDF rendered.
+    pub brdf: &'a Brdf,
+    /// Compression scale (the master tile's median luminance).
+    pub s: f32,
+}
+
+impl FlatLook<'_> {
+    /// Compressed luminance of a flat front-facing `w x h` patch with `normals` and `occlusion`.
+    pub fn luminance(&self, w: usize, h: usize, normals: &[Vec3], occlusion: &[f32]) -> Result<Vec<f32>> {
+        let img = self.table.render(self.brdf, w, h, normals, occlusion)?;
+        Ok(img.pixels.iter().map(|p| luminance(p.map(|v| (v.max(0.0) / self.s).ln_1p()))).collect())
+    }
+}
+
+/// Compressed luminance of the photographed master tile ([`FlatLook`]'s space), row-major.
+#[derive(Clone, Copy, Debug)]
+pub struct TileLuminance<'a> {
+    /// Values, `width x height`.
+    pub values: &'a [f32],
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+}
+
 /// The source tile: a window of the (resampled) exemplar rendered as a flat, front-facing patch
 /// like the master tile, so its tangent-space normals are the normals that shaded it.
 #[derive(Clone, Debug)]

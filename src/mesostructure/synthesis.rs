@@ -46,7 +46,7 @@ use rayon::prelude::*;
 use super::derive::{band_limited_scale_px, feature_scale_px, image_scale_px};
 use super::exemplar::MesoExemplar;
 use super::orientation::{estimate_orientation, OrientationEstimate, ROTATION_WARN_DEG};
-use super::source::{locate_highlight, render_flat, render_flat_source, ShadingTable, SourceTile};
+use super::source::{locate_highlight, render_flat, render_flat_source, FlatLook, ShadingTable, SourceTile, TileLuminance};
 use super::stats::{edge_statistic, slope_tv_distance};
 use super::tiling::{synthesize_tileable, vote, SourceMaps, TileableTexture, TilingSettings};
 use crate::brdf::Brdf;
@@ -311,6 +311,8 @@ struct Problem {
     r: i64,
     /// Per window offset (row-major over the window) weight of the cost terms.
     weights: Vec<f32>,
+    /// Their square roots (the patch descriptors' scale).
+    sqrt_weights: Vec<f32>,
     tw: usize,
     th: usize,
     s: usize,
@@ -387,7 +389,7 @@ impl Problem {
             let yy = (y + dy).clamp(0, h as i64 - 1) as usize;
             for dx in -r..=r {
                 let xx = (x + dx).clamp(0, w as i64 - 1) as usize;
-                let sw = self.weights[k].sqrt();
+                let sw = self.sqrt_weights[k];
                 out.extend(img[yy * w + xx].iter().map(|v| v * sw));
                 k += 1;
             }
@@ -610,9 +612,9 @@ pub struct ScaleEstimate {
 }
 
 /// Mean band-limited texture scale ([`band_limited_scale_px`] of compressed luminance, pixels)
-/// of nine `w x h` windows of `exemplar` (a 3 x 3 grid over it) rendered flat with `table`:
+/// of nine `w x h` windows of `exemplar` (a 3 x 3 grid over it) rendered flat (`look`):
 /// one 128 px window of these maps varies by 10-20 % in scale.
-fn rendered_scale_px(exemplar: &MesoExemplar, table: &ShadingTable, brdf: &Brdf, w: usize, h: usize, s: f32) -> Result<f32> {
+fn rendered_scale_px(exemplar: &MesoExemplar, look: &FlatLook<'_>, w: usize, h: usize) -> Result<f32> {
     let (w, h) = (w.min(exemplar.width), h.min(exemplar.height));
     let mut sum = 0.0f64;
     let mut count = 0;
@@ -621,9 +623,7 @@ fn rendered_scale_px(exemplar: &MesoExemplar, table: &ShadingTable, brdf: &Brdf,
         let x0 = ((exemplar.width - w) as f32 * fx) as i64;
         let y0 = ((exemplar.height - h) as f32 * fy) as i64;
         let (n, o) = exemplar.window(x0, y0, w, h)?;
-        let img = table.render(brdf, w, h, &n, &o)?;
-        let lum: Vec<f32> = compress(&img, s).iter().map(|&v| luminance(v)).collect();
-        if let Ok(v) = band_limited_scale_px(w, h, &lum, SCALE_CUTOFF) {
+        if let Ok(v) = band_limited_scale_px(w, h, &look.luminance(w, h, &n, &o)?, SCALE_CUTOFF) {
             sum += f64::from(v);
             count += 1;
         }
@@ -637,23 +637,15 @@ fn rendered_scale_px(exemplar: &MesoExemplar, table: &ShadingTable, brdf: &Brdf,
 /// Estimates how many photo pixels one exemplar texel spans: the fixed point of resampling the
 /// exemplar until its flat rendering (same BRDF, probe and tile size) has the photo's
 /// band-limited texture scale (at most four rounds; rendering commutes with resampling, so the
-/// first ratio is already close). `photo_lum` is the compressed luminance of the `tw x th`
-/// master tile, `s` the compression scale.
-pub fn estimate_scale(
-    photo_lum: &[f32],
-    tw: usize,
-    th: usize,
-    exemplar: &MesoExemplar,
-    table: &ShadingTable,
-    brdf: &Brdf,
-    s: f32,
-) -> Result<ScaleEstimate> {
-    let photo_scale_px = band_limited_scale_px(tw, th, photo_lum, SCALE_CUTOFF)?;
-    let exemplar_scale_px = rendered_scale_px(exemplar, table, brdf, tw, th, s)?;
+/// first ratio is already close). `photo` is the master tile, `look` how the exemplar is rendered.
+pub fn estimate_scale(photo: &TileLuminance<'_>, exemplar: &MesoExemplar, look: &FlatLook<'_>) -> Result<ScaleEstimate> {
+    let (tw, th) = (photo.width, photo.height);
+    let photo_scale_px = band_limited_scale_px(tw, th, photo.values, SCALE_CUTOFF)?;
+    let exemplar_scale_px = rendered_scale_px(exemplar, look, tw, th)?;
     let mut k = photo_scale_px / exemplar_scale_px;
     for _ in 0..3 {
         let kc = k.clamp(1.0 / MAX_RESAMPLE, MAX_RESAMPLE);
-        let at_k = rendered_scale_px(&exemplar.resampled(kc)?, table, brdf, tw, th, s)?;
+        let at_k = rendered_scale_px(&exemplar.resampled(kc)?, look, tw, th)?;
         let ratio = photo_scale_px / at_k;
         k = kc * ratio;
         if (ratio - 1.0).abs() < 0.01 || !k.is_finite() {
@@ -724,15 +716,17 @@ pub fn synthesize(
     let highlight_tilt_deg = highlight.z.clamp(-1.0, 1.0).acos().to_degrees();
     let t_app = compress(master_tile, s);
     let t_lum: Vec<f32> = t_app.iter().map(|&v| luminance(v)).collect();
+    let photo_lum = TileLuminance { values: &t_lum, width: tw, height: th };
+    let look = FlatLook { table: &table, brdf, s };
     let scale = if settings.resample {
-        estimate_scale(&t_lum, tw, th, exemplar, &table, brdf, s)?
+        estimate_scale(&photo_lum, exemplar, &look)?
     } else {
         ScaleEstimate { factor: 1.0, measured: f32::NAN, photo_scale_px: f32::NAN, exemplar_scale_px: f32::NAN }
     };
     let resampled = if scale.factor == 1.0 { exemplar.clone() } else { exemplar.resampled(scale.factor)? };
     let t_orient = Instant::now();
     let orientation = if settings.orient {
-        estimate_orientation(&t_lum, tw, th, &resampled, &table, brdf, s)?
+        estimate_orientation(&photo_lum, &resampled, &look)?
     } else {
         OrientationEstimate::not_estimated()
     };
@@ -771,6 +765,7 @@ pub fn synthesize(
         .collect();
     let mut pb = Problem {
         r,
+        sqrt_weights: weights.iter().map(|w| w.sqrt()).collect(),
         weights,
         tw,
         th,
