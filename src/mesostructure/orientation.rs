@@ -26,9 +26,10 @@ pub const ROTATIONS: usize = 12;
 /// `meso_devset` 0.18 (leather_grain), 0.24 (fabric_crumpled) and 0.37 (fine_grain).
 pub const ANISOTROPY_MIN: f32 = 0.35;
 /// Rotations smaller than this (degrees) are not applied: the angles measured for the anisotropic
-/// exemplars are off by up to 3.5 deg (fine_grain on `meso_finegrain_sunset`, truly unturned),
-/// and the bilinear resampling of a rotation smooths the normals (that 3.5 deg turn took 5 % off
-/// the master tile's RMS slope), so a turn within the measurement's error costs more than it gains.
+/// exemplars are off by up to 3.3 deg in the tests and 3.0 deg on `meso_finegrain_sunset` (truly
+/// unturned), and the bilinear resampling of a rotation smooths the normals (a 3.5 deg turn there
+/// took 5 % off the master tile's RMS slope), so a turn within the measurement's error costs more
+/// than it gains.
 pub const ROTATION_MIN_DEG: f32 = 5.0;
 /// Rotations at least this large (degrees) are reported as a warning.
 pub const ROTATION_WARN_DEG: f32 = 10.0;
