@@ -2,7 +2,9 @@
 //! (flat, front-facing, strong highlight), in scanline order, find the source-tile pixel whose
 //! neighbourhood matches best and copy the exemplar's tangent-space normal and specular
 //! occlusion there. Before matching, the exemplar is resampled to the photo's measured feature
-//! scale ([`estimate_scale`]); after it, one voting step blends the copied pieces ([`vote`]).
+//! scale ([`estimate_scale`]) and, when it is anisotropic, turned to the photo's feature
+//! orientation ([`super::orientation::estimate_orientation`]); after it, one voting step blends
+//! the copied pieces ([`vote`]).
 //!
 //! **Matching space.** Photo and source are linear radiance from the same probe, so they are
 //! compared directly, after tone compression `c(v) = ln(1 + v / s)` per channel with `s` the
@@ -43,7 +45,8 @@ use rayon::prelude::*;
 
 use super::derive::{band_limited_scale_px, feature_scale_px, image_scale_px};
 use super::exemplar::MesoExemplar;
-use super::source::{locate_highlight, render_flat, render_flat_source, ShadingTable, SourceTile};
+use super::orientation::{estimate_orientation, OrientationEstimate, ROTATION_WARN_DEG};
+use super::source::{locate_highlight, render_flat, render_flat_source, FlatLook, ShadingTable, SourceTile, TileLuminance};
 use super::stats::{edge_statistic, slope_tv_distance};
 use super::tiling::{synthesize_tileable, vote, SourceMaps, TileableTexture, TilingSettings};
 use crate::brdf::Brdf;
@@ -119,6 +122,9 @@ pub struct SynthesisSettings {
     pub source_size: usize,
     /// Resample the exemplar to the master tile's measured feature scale ([`estimate_scale`]).
     pub resample: bool,
+    /// Turn an anisotropic exemplar to the master tile's feature orientation
+    /// ([`super::orientation::estimate_orientation`]).
+    pub orient: bool,
     /// Blend overlapping copied pieces (one texture-optimisation vote) in the master tile and
     /// the tileable texture.
     pub blend: bool,
@@ -144,6 +150,7 @@ impl Default for SynthesisSettings {
             search: Search::PatchMatch,
             source_size: 256,
             resample: true,
+            orient: true,
             blend: true,
             joint_brdf: true,
             normal_weight: 1.0,
@@ -174,6 +181,8 @@ pub struct SynthesisQuality {
     pub scale_ratio: f32,
     /// The scale measurement and the resampling it chose.
     pub scale: ScaleEstimate,
+    /// The orientation measurement and the rotation it chose.
+    pub orientation: OrientationEstimate,
     /// Feature scale of the exemplar's normal map after resampling, pixels.
     pub exemplar_scale_px: f32,
     /// Angle of the dominant highlight's sphere normal from the view direction, degrees.
@@ -204,6 +213,10 @@ pub struct SynthesisTimings {
     pub source_ms: f64,
     /// Matching the master tile.
     pub matching_ms: f64,
+    /// Of `matching_ms`: the PCA nearest-neighbour candidates of [`Search::PatchMatch`].
+    pub candidates_ms: f64,
+    /// Of `source_ms`: the orientation measurement.
+    pub orientation_ms: f64,
     /// The larger tileable texture.
     pub large_ms: f64,
     /// Quality figures (re-renders, scales).
@@ -224,8 +237,8 @@ pub struct Mesostructure {
     pub tile_normals: Vec<Vec3>,
     /// Master tile specular occlusion (rho_s scale in [0, 1]), row-major.
     pub tile_occlusion: Vec<f32>,
-    /// Texel `(col, row)` of the resampled exemplar (see `quality.scale.factor`) whose match
-    /// each master pixel copies (before blending).
+    /// Texel `(col, row)` of the resampled and rotated exemplar ([`fitted_exemplar`] of
+    /// `quality`) whose match each master pixel copies (before blending).
     pub tile_source: Vec<(u32, u32)>,
     /// The larger tileable texture synthesised from the master tile.
     pub large: TileableTexture,
@@ -298,6 +311,8 @@ struct Problem {
     r: i64,
     /// Per window offset (row-major over the window) weight of the cost terms.
     weights: Vec<f32>,
+    /// Their square roots (the patch descriptors' scale).
+    sqrt_weights: Vec<f32>,
     tw: usize,
     th: usize,
     s: usize,
@@ -374,7 +389,7 @@ impl Problem {
             let yy = (y + dy).clamp(0, h as i64 - 1) as usize;
             for dx in -r..=r {
                 let xx = (x + dx).clamp(0, w as i64 - 1) as usize;
-                let sw = self.weights[k].sqrt();
+                let sw = self.sqrt_weights[k];
                 out.extend(img[yy * w + xx].iter().map(|v| v * sw));
                 k += 1;
             }
@@ -382,11 +397,21 @@ impl Problem {
     }
 }
 
-/// Projects `v` on the PCA axes.
-fn project(v: &[f32], mean: &[f32], axes: &[Vec<f32>]) -> [f32; PCA_DIM] {
+/// The PCA axes interleaved for [`project`]: element j of axis k at `j * PCA_DIM + k` (axes
+/// beyond those given are 0).
+fn interleave_axes(axes: &[Vec<f32>], dim: usize) -> Vec<[f32; PCA_DIM]> {
+    (0..dim).map(|j| std::array::from_fn(|k| axes.get(k).and_then(|a| a.get(j)).copied().unwrap_or(0.0))).collect()
+}
+
+/// Projects `v` on the PCA axes (`interleaved` by [`interleave_axes`], `mean` the PCA mean): one
+/// pass over `v` accumulating all PCA_DIM coordinates at once.
+fn project(v: &[f32], mean: &[f32], interleaved: &[[f32; PCA_DIM]]) -> [f32; PCA_DIM] {
     let mut d = [0.0f32; PCA_DIM];
-    for (k, axis) in axes.iter().take(PCA_DIM).enumerate() {
-        d[k] = v.iter().zip(mean).zip(axis).map(|((x, m), a)| (x - m) * a).sum();
+    for ((x, m), a) in v.iter().zip(mean).zip(interleaved) {
+        let c = x - m;
+        for k in 0..PCA_DIM {
+            d[k] += c * a[k];
+        }
     }
     d
 }
@@ -406,6 +431,7 @@ fn pca_candidates(pb: &Problem, k: usize) -> Result<Vec<Vec<u32>>> {
         samples.extend_from_slice(&buf);
     }
     let (mean, axes) = cv::pca(&samples, dim, PCA_DIM)?;
+    let axes = interleave_axes(&axes, dim);
     let descs: Vec<[f32; PCA_DIM]> = valid
         .par_iter()
         .map_init(|| Vec::with_capacity(dim), |buf, &(x, y)| {
@@ -434,8 +460,10 @@ fn pca_candidates(pb: &Problem, k: usize) -> Result<Vec<Vec<u32>>> {
 
 /// Scanline synthesis with PCA candidates, coherence and random search; returns per target
 /// pixel the chosen source index.
-fn search_patchmatch(pb: &mut Problem, k: usize, seed: u64) -> Result<Vec<usize>> {
+fn search_patchmatch(pb: &mut Problem, k: usize, seed: u64, candidates_ms: &mut f64) -> Result<Vec<usize>> {
+    let t = Instant::now();
     let knn = pca_candidates(pb, k)?;
+    *candidates_ms = ms(t);
     let (tw, th, s) = (pb.tw as i64, pb.th as i64, pb.s as i64);
     let mut rng = SplitMix64(seed);
     let mut chosen = vec![0usize; pb.tw * pb.th];
@@ -584,9 +612,9 @@ pub struct ScaleEstimate {
 }
 
 /// Mean band-limited texture scale ([`band_limited_scale_px`] of compressed luminance, pixels)
-/// of nine `w x h` windows of `exemplar` (a 3 x 3 grid over it) rendered flat with `table`:
+/// of nine `w x h` windows of `exemplar` (a 3 x 3 grid over it) rendered flat (`look`):
 /// one 128 px window of these maps varies by 10-20 % in scale.
-fn rendered_scale_px(exemplar: &MesoExemplar, table: &ShadingTable, brdf: &Brdf, w: usize, h: usize, s: f32) -> Result<f32> {
+fn rendered_scale_px(exemplar: &MesoExemplar, look: &FlatLook<'_>, w: usize, h: usize) -> Result<f32> {
     let (w, h) = (w.min(exemplar.width), h.min(exemplar.height));
     let mut sum = 0.0f64;
     let mut count = 0;
@@ -595,9 +623,7 @@ fn rendered_scale_px(exemplar: &MesoExemplar, table: &ShadingTable, brdf: &Brdf,
         let x0 = ((exemplar.width - w) as f32 * fx) as i64;
         let y0 = ((exemplar.height - h) as f32 * fy) as i64;
         let (n, o) = exemplar.window(x0, y0, w, h)?;
-        let img = table.render(brdf, w, h, &n, &o)?;
-        let lum: Vec<f32> = compress(&img, s).iter().map(|&v| luminance(v)).collect();
-        if let Ok(v) = band_limited_scale_px(w, h, &lum, SCALE_CUTOFF) {
+        if let Ok(v) = band_limited_scale_px(w, h, &look.luminance(w, h, &n, &o)?, SCALE_CUTOFF) {
             sum += f64::from(v);
             count += 1;
         }
@@ -611,23 +637,15 @@ fn rendered_scale_px(exemplar: &MesoExemplar, table: &ShadingTable, brdf: &Brdf,
 /// Estimates how many photo pixels one exemplar texel spans: the fixed point of resampling the
 /// exemplar until its flat rendering (same BRDF, probe and tile size) has the photo's
 /// band-limited texture scale (at most four rounds; rendering commutes with resampling, so the
-/// first ratio is already close). `photo_lum` is the compressed luminance of the `tw x th`
-/// master tile, `s` the compression scale.
-pub fn estimate_scale(
-    photo_lum: &[f32],
-    tw: usize,
-    th: usize,
-    exemplar: &MesoExemplar,
-    table: &ShadingTable,
-    brdf: &Brdf,
-    s: f32,
-) -> Result<ScaleEstimate> {
-    let photo_scale_px = band_limited_scale_px(tw, th, photo_lum, SCALE_CUTOFF)?;
-    let exemplar_scale_px = rendered_scale_px(exemplar, table, brdf, tw, th, s)?;
+/// first ratio is already close). `photo` is the master tile, `look` how the exemplar is rendered.
+pub fn estimate_scale(photo: &TileLuminance<'_>, exemplar: &MesoExemplar, look: &FlatLook<'_>) -> Result<ScaleEstimate> {
+    let (tw, th) = (photo.width, photo.height);
+    let photo_scale_px = band_limited_scale_px(tw, th, photo.values, SCALE_CUTOFF)?;
+    let exemplar_scale_px = rendered_scale_px(exemplar, look, tw, th)?;
     let mut k = photo_scale_px / exemplar_scale_px;
     for _ in 0..3 {
         let kc = k.clamp(1.0 / MAX_RESAMPLE, MAX_RESAMPLE);
-        let at_k = rendered_scale_px(&exemplar.resampled(kc)?, table, brdf, tw, th, s)?;
+        let at_k = rendered_scale_px(&exemplar.resampled(kc)?, look, tw, th)?;
         let ratio = photo_scale_px / at_k;
         k = kc * ratio;
         if (ratio - 1.0).abs() < 0.01 || !k.is_finite() {
@@ -638,6 +656,13 @@ pub fn estimate_scale(
         return Err(Error::Usage(format!("mesostructure: the scale of exemplar '{}' could not be measured", exemplar.name)));
     }
     Ok(ScaleEstimate { factor: k.clamp(1.0 / MAX_RESAMPLE, MAX_RESAMPLE), measured: k, photo_scale_px, exemplar_scale_px })
+}
+
+/// `exemplar` as the synthesis that measured `quality` copied from it: resampled by
+/// `quality.scale.factor`, then rotated by `quality.orientation.rotation_deg`.
+pub fn fitted_exemplar(exemplar: &MesoExemplar, quality: &SynthesisQuality) -> Result<MesoExemplar> {
+    let resampled = if quality.scale.factor == 1.0 { exemplar.clone() } else { exemplar.resampled(quality.scale.factor)? };
+    if quality.orientation.rotated() { resampled.rotated(quality.orientation.rotation_deg) } else { Ok(resampled) }
 }
 
 /// Synthesises the master tile's normals and specular occlusion from `exemplar` (paper section
@@ -680,17 +705,33 @@ pub fn synthesize(
     }
 
     let t0 = Instant::now();
-    let table = ShadingTable::for_normals(integrator, brdf.roughness, &exemplar.normals);
+    // A rotation turns the normals' (x, y): the table covers their largest radius when it may.
+    let table = if settings.orient {
+        let radius = exemplar.normals.iter().fold(0.0f32, |e, n| e.max(n.truncate().length()));
+        ShadingTable::new(integrator, brdf.roughness, radius + 0.02)
+    } else {
+        ShadingTable::for_normals(integrator, brdf.roughness, &exemplar.normals)
+    };
     let highlight = locate_highlight(integrator, brdf)?;
     let highlight_tilt_deg = highlight.z.clamp(-1.0, 1.0).acos().to_degrees();
     let t_app = compress(master_tile, s);
     let t_lum: Vec<f32> = t_app.iter().map(|&v| luminance(v)).collect();
+    let photo_lum = TileLuminance { values: &t_lum, width: tw, height: th };
+    let look = FlatLook { table: &table, brdf, s };
     let scale = if settings.resample {
-        estimate_scale(&t_lum, tw, th, exemplar, &table, brdf, s)?
+        estimate_scale(&photo_lum, exemplar, &look)?
     } else {
         ScaleEstimate { factor: 1.0, measured: f32::NAN, photo_scale_px: f32::NAN, exemplar_scale_px: f32::NAN }
     };
     let resampled = if scale.factor == 1.0 { exemplar.clone() } else { exemplar.resampled(scale.factor)? };
+    let t_orient = Instant::now();
+    let orientation = if settings.orient {
+        estimate_orientation(&photo_lum, &resampled, &look)?
+    } else {
+        OrientationEstimate::not_estimated()
+    };
+    let resampled = if orientation.rotated() { resampled.rotated(orientation.rotation_deg)? } else { resampled };
+    let orientation_ms = ms(t_orient);
     let exemplar_scale = feature_scale_px(exemplar.width, exemplar.height, &exemplar.normals)? * scale.factor;
     let side = settings.neighbourhood.side(exemplar_scale);
     let r = (side / 2) as i64;
@@ -724,6 +765,7 @@ pub fn synthesize(
         .collect();
     let mut pb = Problem {
         r,
+        sqrt_weights: weights.iter().map(|w| w.sqrt()).collect(),
         weights,
         tw,
         th,
@@ -733,6 +775,7 @@ pub fn synthesize(
         t_app,
         s_app,
     };
+    let mut candidates_ms = 0.0;
     let chosen = match settings.search {
         Search::PatchMatch => {
             let k = match settings.candidates {
@@ -740,7 +783,7 @@ pub fn synthesize(
                 0 => 16,
                 k => k,
             };
-            search_patchmatch(&mut pb, k, settings.seed)?
+            search_patchmatch(&mut pb, k, settings.seed, &mut candidates_ms)?
         }
         Search::Exhaustive => search_exhaustive(&mut pb)?,
     };
@@ -796,6 +839,13 @@ pub fn synthesize(
              {flat_baseline_error:.2} for a flat surface, match error {match_error:.2}): exemplar '{name}' may not fit"
         ));
     }
+    if orientation.rotated() && orientation.rotation_deg.abs() >= ROTATION_WARN_DEG {
+        warnings.push(format!(
+            "the master tile's features are turned {:.0} deg (counter-clockwise) from those of exemplar '{name}' \
+             (anisotropy {:.2} of the exemplar, {:.2} of the photo): the exemplar was rotated by {:.1} deg before matching",
+            orientation.rotation_deg, orientation.exemplar_anisotropy, orientation.photo_anisotropy, orientation.rotation_deg
+        ));
+    }
     if highlight_tilt_deg > HIGHLIGHT_TILT_LIMIT_DEG {
         warnings.push(format!(
             "the dominant highlight is {highlight_tilt_deg:.0} deg from the view direction, so a flat front-facing master \
@@ -838,12 +888,13 @@ pub fn synthesize(
             source_scale_px,
             scale_ratio: photo_scale_px / source_scale_px,
             scale,
+            orientation,
             exemplar_scale_px: exemplar_scale,
             highlight_tilt_deg,
             texture_tv_distance,
             edges,
         },
         warnings,
-        timings: SynthesisTimings { source_ms, matching_ms, large_ms, quality_ms },
+        timings: SynthesisTimings { source_ms, matching_ms, candidates_ms, orientation_ms, large_ms, quality_ms },
     })
 }
