@@ -543,3 +543,25 @@ fn painted_shadow_is_detected_and_recorded() {
     assert!(terms.shadowing.used, "{terms:?}");
     assert!(terms.shadowing.evidence > 3.0 * terms.shadowing.threshold, "{terms:?}");
 }
+
+/// The highlight patches go to distinct bright lights, brightest first: two suns far apart get
+/// one each, a texel beside the first sun shares its patch, and a light under 5 % of the
+/// brightest gets none.
+#[test]
+fn highlight_patches_go_to_distinct_bright_lights() {
+    use swatch::estimate::robust::{highlight_lights, HIGHLIGHT_LIGHT_SEPARATION};
+    let (w, h) = (128, 64);
+    let mut px = vec![[0.1f32; 3]; w * h];
+    px[20 * w + 30] = [1000.0; 3]; // the brightest
+    px[20 * w + 31] = [900.0; 3]; // its neighbour (2.8 degrees away): the same light
+    px[25 * w + 90] = [300.0; 3]; // far away: a second light
+    px[40 * w + 60] = [20.0; 3]; // bright against the median, but 2 % of the brightest
+    let probe = Probe::from_equirect(swatch::image::RgbImage::from_pixels(w, h, px), 0.0, Path::new("two suns")).expect("probe").0;
+    let integ = Integrator::new(&probe);
+    let lights = highlight_lights(&integ, 4);
+    assert_eq!(lights.len(), 2, "{lights:?}");
+    let dir = |col: usize, row: usize| probe.direction((col as f32 + 0.5) / w as f32, (row as f32 + 0.5) / h as f32);
+    assert!(lights[0].angle_between(dir(30, 20)) < 1e-3 && lights[1].angle_between(dir(90, 25)) < 1e-3, "{lights:?}");
+    assert!(lights[0].angle_between(lights[1]) > HIGHLIGHT_LIGHT_SEPARATION);
+    assert_eq!(highlight_lights(&integ, 1).len(), 1);
+}

@@ -34,8 +34,13 @@ use serde::{Deserialize, Serialize};
 pub struct RobustParams {
     /// Huber threshold, in units of the photo's noise level.
     pub huber_delta: f32,
-    /// Weight of the point-to-point residual beside the point-to-plane one.
+    /// Weight of the point-to-point residual beside the point-to-plane one (when
+    /// `surface_triangles` is off).
     pub point_to_point: f32,
+    /// Residual to the piecewise-linear colour surface (the four grid triangles around the
+    /// nearest sphere colour) instead of the tangent plane plus `point_to_point`.
+    #[serde(default)]
+    pub surface_triangles: bool,
     /// Weight of the reverse (coverage) term relative to the forward term.
     pub reverse_weight: f32,
     /// Sphere normals further than this from the view direction are left out of the reverse term.
@@ -48,6 +53,10 @@ pub struct RobustParams {
     pub max_evaluations: usize,
     /// Samples of the highlight refinement patch per m along each axis (0 = none).
     pub highlight_patch: usize,
+    /// Distinct bright lights of the probe that each get a highlight patch (the brightest
+    /// first; see [`highlight_lights`]).
+    #[serde(default = "default_highlight_lights")]
+    pub highlight_lights: usize,
     /// Best starts of the coarse (scale, rho_s) scan fitted in full at each anchor roughness.
     pub anchor_starts: usize,
     /// When shadowing and interreflection are forgiven.
@@ -62,12 +71,14 @@ impl Default for RobustParams {
         Self {
             huber_delta: 2.0,
             point_to_point: 0.05,
+            surface_triangles: false,
             reverse_weight: 0.5,
             reverse_max_angle_deg: 70.0,
             max_photo_points: 3000,
             final_step: 0.004,
             max_evaluations: 400,
             highlight_patch: 17,
+            highlight_lights: default_highlight_lights(),
             anchor_starts: 2,
             // Chosen per capture from connected regions of departing pixels (the README's dev-set
             // table). Counting scattered pixels instead, the merge noise of a bracketed convex
@@ -77,6 +88,37 @@ impl Default for RobustParams {
             evidence_fraction: 0.008,
         }
     }
+}
+
+fn default_highlight_lights() -> usize {
+    1
+}
+
+/// Smallest angle between two lights that get separate highlight patches, radians.
+pub const HIGHLIGHT_LIGHT_SEPARATION: f32 = 0.14;
+
+/// A light gets a highlight patch when its radiance is at least this share of the brightest's.
+pub const HIGHLIGHT_LIGHT_SHARE: f32 = 0.05;
+
+/// Directions of up to `count` distinct bright lights of the probe (camera frame, unit, towards
+/// the light), brightest first: bright texels at least [`HIGHLIGHT_LIGHT_SEPARATION`] from every
+/// light already taken and at least [`HIGHLIGHT_LIGHT_SHARE`] of the brightest's luminance. The
+/// choice does not depend on m, so the colour surface changes smoothly with it.
+pub fn highlight_lights(integrator: &Integrator, count: usize) -> Vec<Vec3> {
+    let bright = &integrator.environment().bright;
+    let Some(first) = bright.first() else { return Vec::new() };
+    let floor = HIGHLIGHT_LIGHT_SHARE * luminance(first.radiance);
+    let cos_sep = HIGHLIGHT_LIGHT_SEPARATION.cos();
+    let mut lights: Vec<Vec3> = Vec::new();
+    for t in bright.iter().take_while(|t| luminance(t.radiance) >= floor) {
+        if lights.len() >= count {
+            break;
+        }
+        if lights.iter().all(|l| l.dot(t.dir) < cos_sep) {
+            lights.push(t.dir);
+        }
+    }
+    lights
 }
 
 /// Departures from the convex-object premise that the forward term forgives, beyond
@@ -323,12 +365,12 @@ impl SphereSamples {
         params: &RobustParams,
     ) -> Self {
         let (mut normals, mut neighbours, mut reverse) = base_samples(sphere, params);
-        // Highlight patch around the brightest texel's half vector, where a pixel grid would
-        // undersample a sharp lobe (at every m, so that the colour surface changes smoothly).
+        // Highlight patches around the half vectors of the brightest lights, where a pixel grid
+        // would undersample a sharp lobe (at every m, so that the colour surface changes smoothly).
         let k = params.highlight_patch;
         if k >= 3 {
-            if let Some(sun) = integrator.environment().bright.first() {
-                let h = (sun.dir + Vec3::Z).normalize_or_zero();
+            for light in highlight_lights(integrator, params.highlight_lights) {
+                let h = (light + Vec3::Z).normalize_or_zero();
                 if h.z > 0.1 {
                     let base = normals.len() as u32;
                     let patch = patch_normals(h, PATCH_CORE_WIDTHS * integrator.lobe().core_slope(m), k);
@@ -379,6 +421,38 @@ fn huber(r: f32, delta: f32) -> f32 {
     }
 }
 
+/// Closest point to `p` on the segment `a`-`b`.
+#[inline]
+fn closest_on_segment(p: Vec3, a: Vec3, b: Vec3) -> Vec3 {
+    let ab = b - a;
+    let t = ((p - a).dot(ab) / ab.length_squared().max(1e-30)).clamp(0.0, 1.0);
+    a + t * ab
+}
+
+/// Closest point to `p` on the triangle `a b c` (its interior when the projection falls
+/// inside, else the nearest of its edges; a degenerate triangle is its edges).
+#[inline]
+pub fn closest_on_triangle(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> Vec3 {
+    let (v0, v1) = (b - a, c - a);
+    let n = v0.cross(v1);
+    let nn = n.length_squared();
+    if nn > 1e-30 {
+        let q = p - n * ((p - a).dot(n) / nn);
+        let v2 = q - a;
+        let (d00, d01, d11, d20, d21) = (v0.dot(v0), v0.dot(v1), v1.dot(v1), v2.dot(v0), v2.dot(v1));
+        let denom = d00 * d11 - d01 * d01;
+        if denom > 0.0 {
+            let v = (d11 * d20 - d01 * d21) / denom;
+            let w = (d00 * d21 - d01 * d20) / denom;
+            if v >= 0.0 && w >= 0.0 && v + w <= 1.0 {
+                return q;
+            }
+        }
+    }
+    let candidates = [closest_on_segment(p, a, b), closest_on_segment(p, b, c), closest_on_segment(p, c, a)];
+    candidates.into_iter().min_by(|x, y| (p - *x).length_squared().total_cmp(&(p - *y).length_squared())).unwrap_or(a)
+}
+
 /// The sphere's colours at `theta = (rho_d, rho_s)` in the cloud's sqrt space, and a k-d tree
 /// over them.
 fn colour_surface(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4) -> (Vec<[f32; 3]>, KdTree3) {
@@ -415,6 +489,17 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
         let mut against_surface = |q: [f32; 3], r2s: &mut [f32]| {
             let nearest = tree.nearest_one::<SquaredEuclidean>(&q).item as usize;
             let adj = s.neighbours[nearest];
+            if params.surface_triangles {
+                let (qv, tj) = (Vec3::from(q), Vec3::from(t[nearest]));
+                for k in 0..4 {
+                    let (a, b) = (Vec3::from(t[adj[k] as usize]), Vec3::from(t[adj[(k + 1) % 4] as usize]));
+                    let c = closest_on_triangle(qv, tj, a, b);
+                    let ec = departures.forgive(qv - c, c);
+                    r2s[slot + k] = ec.length_squared() * inv_sigma * inv_sigma;
+                }
+                slot += 5;
+                return;
+            }
             let mut cands = [nearest, adj[0] as usize, adj[1] as usize, adj[2] as usize, adj[3] as usize];
             cands.sort_unstable();
             for (k, &jc) in cands.iter().enumerate() {
@@ -621,4 +706,36 @@ impl SphereSamples {
 /// Loss at `theta` split into (total, forward term); for diagnostics and tests.
 pub fn loss_at(cloud: &PhotoCloud, samples: &SphereSamples, theta: Vec4, params: &RobustParams) -> (f32, f32) {
     evaluate(cloud, samples, theta, params)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::closest_on_triangle;
+    use glam::Vec3;
+
+    /// Against brute force: the nearest of a dense barycentric sampling of the triangle.
+    #[test]
+    fn closest_point_on_a_triangle_agrees_with_dense_sampling() {
+        let tris = [
+            (Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0)),
+            (Vec3::new(0.2, -0.3, 0.5), Vec3::new(1.1, 0.4, -0.2), Vec3::new(-0.4, 0.9, 0.3)),
+            // Degenerate: a segment.
+            (Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 0.0), Vec3::new(1.0, 1.0, 0.0)),
+        ];
+        let points = [Vec3::new(0.3, 0.3, 0.7), Vec3::new(2.0, -1.0, 0.2), Vec3::new(-0.5, -0.5, -0.5), Vec3::new(0.5, 0.6, 0.0), Vec3::new(0.1, 2.0, -1.0)];
+        let n = 400;
+        for &(a, b, c) in &tris {
+            for &p in &points {
+                let got = (p - closest_on_triangle(p, a, b, c)).length();
+                let mut best = f32::INFINITY;
+                for i in 0..=n {
+                    for j in 0..=(n - i) {
+                        let (u, v) = (i as f32 / n as f32, j as f32 / n as f32);
+                        best = best.min((p - (a + u * (b - a) + v * (c - a))).length());
+                    }
+                }
+                assert!(got <= best + 1e-5 && got >= best - 4e-3, "triangle {a} {b} {c}, point {p}: {got} against brute force {best}");
+            }
+        }
+    }
 }
