@@ -82,16 +82,22 @@ pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>,
     let me = Owner::this();
     job::remove_stale_staging(&cfg.outbox, &me, &NoScheduler, None);
     let journal = Journal::new(&cfg.outbox);
-    let mut finished: HashSet<(String, String)> =
-        journal.read()?.into_iter().filter(|e| e.is_final()).map(|e| (e.capture, e.version)).collect();
+    compact_journal(&journal);
+    let mut finished: HashSet<(String, String)> = journal.finished_versions()?;
     let ctx = Arc::new(JobContext { outbox: cfg.outbox.clone(), journal, settings: process_settings(cfg), me: me.clone() });
     // Captures a worker is processing now: the index's "running".
     let running: Running = Arc::default();
     info!(inbox = %cfg.inbox.display(), outbox = %cfg.outbox.display(), workers = cfg.workers, settle_ms = cfg.settle_ms, once, "station started");
 
-    // Events only wake the loop; the scan decides.
+    // Events wake the loop and name the captures the scan must walk again; the scan decides.
+    let mut scanner = Scanner::default();
+    let (dirty, events_inbox) = (scanner.dirty(), cfg.inbox.clone());
     let (wake_tx, wake_rx) = bounded::<()>(1);
-    let watcher = notify::recommended_watcher(move |_res: notify::Result<notify::Event>| {
+    let watcher = notify::recommended_watcher(move |res: notify::Result<notify::Event>| {
+        match &res {
+            Ok(ev) if !ev.paths.is_empty() => ev.paths.iter().for_each(|p| dirty.note(&events_inbox, Some(p))),
+            _ => dirty.note(&events_inbox, None),
+        }
         let _ = wake_tx.try_send(());
     })
     .and_then(|mut w| w.watch(&cfg.inbox, RecursiveMode::Recursive).map(|()| w));
@@ -120,7 +126,6 @@ pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>,
     let settle = Duration::from_millis(cfg.settle_ms);
     let poll = Duration::from_millis(cfg.poll_interval_ms);
     let confirm = poll.min(Duration::from_millis(100));
-    let mut scanner = Scanner::default();
     let mut in_flight: HashMap<String, String> = HashMap::new();
     let mut logged_skip: HashSet<(String, String)> = HashSet::new();
     // Captures another daemon holds: not offered again before this time.
@@ -146,7 +151,7 @@ pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>,
         if stop.load(Ordering::SeqCst) {
             break;
         }
-        let scan = scanner.scan(&cfg.inbox, settle, confirm);
+        let scan = scanner.scan_skipping(&cfg.inbox, settle, confirm, &|n, v| finished.contains(&(n.to_string(), v.to_string())));
         for name in &scan.new {
             info!(capture = %name, "capture seen");
         }
@@ -248,6 +253,16 @@ pub fn run_with_progress(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>,
     progress.finish_and_clear();
     info!(done = summary.done, failed = summary.failed, skipped = summary.skipped, "station stopped");
     Ok(summary)
+}
+
+/// Compacts the journal at start-up when that halves it or better (`Journal::worth_compacting`);
+/// a failure is logged and the station goes on with the journal as it is.
+fn compact_journal(journal: &Journal) {
+    match journal.worth_compacting().and_then(|worth| if worth { journal.compact().map(Some) } else { Ok(None) }) {
+        Ok(Some(c)) => info!(before = c.before, after = c.after, "journal compacted"),
+        Ok(None) => {}
+        Err(e) => warn!("compacting the journal: {e}"),
+    }
 }
 
 /// Names of the captures the workers are processing now.

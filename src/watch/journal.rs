@@ -5,20 +5,43 @@
 //!
 //! `{"capture", "version", "state": "claimed"|"done"|"failed", "time" (RFC 3339 UTC),
 //!   "unix_ms", "pid", "host", "slurm" (JOB_TASK), "package", "ms", "brdf", "message"}`
+//!
+//! Growth: a [`Journal`] keeps an index of the finished versions, brought up to date by
+//! reading each file only from where it last stopped (so asking whether a version is finished
+//! costs the lines appended since, not the whole journal). `journal.jsonl` is compacted
+//! ([`Journal::compact`]) at the daemon's start and whenever it has doubled since: rewritten
+//! with one line per version (every done/failed line, the last claimed line of a version not
+//! finished) to a temporary file, fsynced and renamed over it, under an exclusive `flock` on
+//! `OUTBOX/.journal.lock` that every append to `journal.jsonl` holds shared, so no line
+//! appended meanwhile is lost. The per-host files of Slurm tasks are never compacted (their
+//! writers are on other hosts, where `flock` is not trusted).
 
-use std::io::Write;
+use std::collections::{HashMap, HashSet};
+use std::io::{Read, Seek, Write};
+use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::owner::{hostname, SlurmTask};
+use crate::owner::{hostname, Owner, SlurmTask};
 
 /// File name of the journal in the outbox.
 pub const JOURNAL: &str = "journal.jsonl";
 
 /// Folder of the per-host journal files in the outbox.
 pub const JOURNAL_SHARDS: &str = "journal.d";
+
+/// The lock file appends to `journal.jsonl` hold shared and its compaction exclusive.
+pub const JOURNAL_LOCK: &str = ".journal.lock";
+
+/// Prefix of the temporary file a compaction writes before renaming it over the journal.
+const COMPACT_TEMP: &str = ".journal.compact-";
+
+/// `journal.jsonl` is compacted again while running once it has this many lines more than
+/// after the last compaction, and at least as many more as it then had.
+const COMPACT_MIN_GROWTH: usize = 1024;
 
 /// A journal line.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -80,6 +103,37 @@ impl Entry {
     }
 }
 
+/// What one compaction did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Compaction {
+    /// Lines of `journal.jsonl` before.
+    pub before: usize,
+    /// Lines after (equal to `before` when nothing could be dropped and the file was left as it was).
+    pub after: usize,
+}
+
+/// Where reading one journal file stopped.
+#[derive(Debug, Default)]
+struct FileCursor {
+    /// (device, inode, birth time in ns where the file system keeps one) of the file read:
+    /// another one at that path (a compaction) is read again from its start.
+    id: (u64, u64, u128),
+    /// Bytes consumed: up to the end of the last whole line.
+    offset: u64,
+    /// Whole lines consumed.
+    lines: usize,
+}
+
+/// The finished versions of every journal file, read incrementally.
+#[derive(Debug, Default)]
+struct Index {
+    /// The last done/failed line of each (capture, version).
+    finished: HashMap<(String, String), Entry>,
+    cursors: HashMap<PathBuf, FileCursor>,
+    /// Lines of `journal.jsonl` after its last compaction (or when first read).
+    main_baseline: Option<usize>,
+}
+
 /// The journal of one outbox.
 #[derive(Debug, Clone)]
 pub struct Journal {
@@ -87,17 +141,23 @@ pub struct Journal {
     main: PathBuf,
     /// Where this process appends: `journal.jsonl`, or its host's file in `journal.d/`.
     path: PathBuf,
+    /// Shared by the clones (the daemon's worker threads).
+    index: Arc<Mutex<Index>>,
 }
 
 impl Journal {
     /// The journal of `outbox`, appended to `journal.jsonl`.
     pub fn new(outbox: &Path) -> Self {
-        Self { main: outbox.join(JOURNAL), path: outbox.join(JOURNAL) }
+        Self { main: outbox.join(JOURNAL), path: outbox.join(JOURNAL), index: Arc::default() }
     }
 
     /// The journal of `outbox`, appended to this host's `journal.d/<host>.jsonl`.
     pub fn per_host(outbox: &Path) -> Self {
-        Self { main: outbox.join(JOURNAL), path: outbox.join(JOURNAL_SHARDS).join(format!("{}.jsonl", hostname())) }
+        Self {
+            main: outbox.join(JOURNAL),
+            path: outbox.join(JOURNAL_SHARDS).join(format!("{}.jsonl", hostname())),
+            index: Arc::default(),
+        }
     }
 
     /// The file this journal appends to.
@@ -108,6 +168,10 @@ impl Journal {
     /// Whether any journal file exists.
     pub fn exists(&self) -> bool {
         self.main.is_file() || self.shards().is_ok_and(|s| !s.is_empty())
+    }
+
+    fn outbox(&self) -> &Path {
+        self.main.parent().unwrap_or(Path::new("."))
     }
 
     fn shards(&self) -> Result<Vec<PathBuf>> {
@@ -123,6 +187,17 @@ impl Journal {
         Ok(out)
     }
 
+    /// The lock that orders appends to `journal.jsonl` with its compaction.
+    fn lock_file(&self) -> Result<std::fs::File> {
+        let path = self.outbox().join(JOURNAL_LOCK);
+        std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| Error::io(&path, "opening the journal's lock", e))
+    }
+
     /// Appends one line and fsyncs it.
     pub fn append(&self, entry: &Entry) -> Result<()> {
         let mut line = serde_json::to_string(entry).map_err(|e| Error::invalid(&self.path, format!("serialising: {e}")))?;
@@ -133,6 +208,15 @@ impl Journal {
                 std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, "creating the journal folder", e))?;
             }
         }
+        // journal.jsonl may be compacted (renamed over) by another daemon: append to the file
+        // that is there while holding the lock shared, so the compaction waits for this line.
+        let lock = if self.path == self.main {
+            let l = self.lock_file()?;
+            l.lock_shared().map_err(|e| Error::io(self.outbox().join(JOURNAL_LOCK), "locking the journal", e))?;
+            Some(l)
+        } else {
+            None
+        };
         let mut f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
@@ -140,11 +224,16 @@ impl Journal {
             .map_err(|e| Error::io(&self.path, "opening the journal", e))?;
         f.write_all(line.as_bytes()).map_err(|e| Error::io(&self.path, "appending to the journal", e))?;
         f.sync_data().map_err(|e| Error::io(&self.path, "syncing the journal", e))?;
+        drop(f);
+        drop(lock);
         if created {
             // The new journal's directory entry is durable too.
             if let Some(dir) = self.path.parent().filter(|p| !p.as_os_str().is_empty()) {
                 let _ = std::fs::File::open(dir).and_then(|d| d.sync_all());
             }
+        }
+        if self.path == self.main && entry.is_final() && self.grown_since_compaction()? {
+            self.compact()?;
         }
         Ok(())
     }
@@ -160,19 +249,193 @@ impl Journal {
         Ok(out)
     }
 
-    /// Whether `capture` at `version` is journalled done or failed.
+    /// Whether `capture` at `version` is journalled done or failed: its last such line. Reads
+    /// only what was appended since the last question.
     pub fn finished(&self, capture: &str, version: &str) -> Result<Option<Entry>> {
-        Ok(self.read()?.into_iter().rev().find(|e| e.capture == capture && e.version == version && e.is_final()))
+        let mut index = self.index.lock().unwrap_or_else(|p| p.into_inner());
+        self.catch_up(&mut index)?;
+        Ok(index.finished.get(&(capture.to_string(), version.to_string())).cloned())
+    }
+
+    /// Every (capture, version) journalled done or failed, read incrementally as [`Self::finished`].
+    pub fn finished_versions(&self) -> Result<HashSet<(String, String)>> {
+        let mut index = self.index.lock().unwrap_or_else(|p| p.into_inner());
+        self.catch_up(&mut index)?;
+        Ok(index.finished.keys().cloned().collect())
+    }
+
+    /// Reads every journal file from where the index stopped to its last whole line.
+    fn catch_up(&self, index: &mut Index) -> Result<()> {
+        let lines = catch_up_file(index, &self.main)?;
+        if index.main_baseline.is_none() {
+            index.main_baseline = Some(lines);
+        }
+        for shard in self.shards()? {
+            catch_up_file(index, &shard)?;
+        }
+        Ok(())
+    }
+
+    fn grown_since_compaction(&self) -> Result<bool> {
+        let mut index = self.index.lock().unwrap_or_else(|p| p.into_inner());
+        let lines = catch_up_file(&mut index, &self.main)?;
+        let base = *index.main_baseline.get_or_insert(lines);
+        Ok(lines >= base + base.max(COMPACT_MIN_GROWTH))
+    }
+
+    /// Whether compacting `journal.jsonl` would drop at least as many lines as it keeps (the
+    /// daemon's start-up rule: a journal of claimed + done pairs is compacted once).
+    pub fn worth_compacting(&self) -> Result<bool> {
+        let lines = raw_lines(&self.main)?;
+        let kept = kept_lines(&lines).len();
+        Ok(lines.len() - kept >= kept.max(1))
+    }
+
+    /// Rewrites `journal.jsonl` with one line per version (every done/failed line, and the
+    /// last claimed line of each version not finished; lines that are not journal entries
+    /// are dropped), atomically: a temporary file in the outbox, fsynced, renamed over the
+    /// journal, the outbox fsynced; under the exclusive journal lock, so appends by other
+    /// daemons wait and none is lost. Leaves the file as it is when nothing would be dropped.
+    pub fn compact(&self) -> Result<Compaction> {
+        let outbox = self.outbox().to_path_buf();
+        let lock_path = outbox.join(JOURNAL_LOCK);
+        let lock = self.lock_file()?;
+        lock.lock().map_err(|e| Error::io(&lock_path, "locking the journal", e))?;
+        // Under the lock no other compaction runs: any temporary file is a dead one's.
+        if let Ok(entries) = std::fs::read_dir(&outbox) {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(COMPACT_TEMP) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        let lines = raw_lines(&self.main)?;
+        let kept = kept_lines(&lines);
+        let done = Compaction { before: lines.len(), after: kept.len() };
+        if kept.len() < lines.len() {
+            let temp = outbox.join(format!("{COMPACT_TEMP}{}", Owner::this().tag()));
+            let write = || -> std::io::Result<()> {
+                let mut f = std::fs::File::create(&temp)?;
+                let mut text = String::with_capacity(kept.iter().map(|l| l.len() + 1).sum());
+                for l in &kept {
+                    text.push_str(l);
+                    text.push('\n');
+                }
+                f.write_all(text.as_bytes())?;
+                f.sync_all()
+            };
+            if let Err(e) = write() {
+                let _ = std::fs::remove_file(&temp);
+                return Err(Error::io(&temp, "writing the compacted journal", e));
+            }
+            if let Err(e) = std::fs::rename(&temp, &self.main) {
+                let _ = std::fs::remove_file(&temp);
+                return Err(Error::io(&self.main, "replacing the journal by its compaction", e));
+            }
+            std::fs::File::open(&outbox)
+                .and_then(|d| d.sync_all())
+                .map_err(|e| Error::io(&outbox, "syncing the outbox after compacting the journal", e))?;
+        }
+        drop(lock);
+        let mut index = self.index.lock().unwrap_or_else(|p| p.into_inner());
+        let lines = catch_up_file(&mut index, &self.main)?;
+        index.main_baseline = Some(lines);
+        Ok(done)
     }
 }
 
-fn read_lines(path: &Path) -> Result<Vec<Entry>> {
-    let text = match std::fs::read_to_string(path) {
+/// Reads `path` from the index's cursor to its last whole line into the index; the number of
+/// whole lines of the file consumed so far.
+fn catch_up_file(index: &mut Index, path: &Path) -> Result<usize> {
+    let mut f = match std::fs::File::open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            index.cursors.remove(path);
+            return Ok(0);
+        }
+        Err(e) => return Err(Error::io(path, "reading the journal", e)),
+    };
+    let meta = f.metadata().map_err(|e| Error::io(path, "reading the journal", e))?;
+    let born = meta.created().ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok()).map_or(0, |d| d.as_nanos());
+    let id = (meta.dev(), meta.ino(), born);
+    let cursor = index.cursors.entry(path.to_path_buf()).or_default();
+    if cursor.id != id || meta.len() < cursor.offset {
+        // A new file at that path (compacted) or a shorter one: read it from its start. The
+        // index only grows, and every finished line survives a compaction.
+        *cursor = FileCursor { id, offset: 0, lines: 0 };
+    }
+    if meta.len() == cursor.offset {
+        return Ok(cursor.lines);
+    }
+    f.seek(std::io::SeekFrom::Start(cursor.offset)).map_err(|e| Error::io(path, "reading the journal", e))?;
+    let mut bytes = Vec::with_capacity((meta.len() - cursor.offset) as usize);
+    f.read_to_end(&mut bytes).map_err(|e| Error::io(path, "reading the journal", e))?;
+    // Only whole lines: a line being appended now is read next time.
+    let whole = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    cursor.offset += whole as u64;
+    let text = String::from_utf8_lossy(&bytes[..whole]);
+    for line in text.lines() {
+        cursor.lines += 1;
+        if let Some((_, e)) = parse_line(line) {
+            if e.is_final() {
+                index.finished.insert((e.capture.clone(), e.version.clone()), e);
+            }
+        }
+    }
+    Ok(cursor.lines)
+}
+
+/// One journal line parsed: the JSON text and its entry. A line glued to the torn remains of
+/// one a crash cut short (`{"capture":"a","ver{"capture":"b",...}`) yields the whole one.
+fn parse_line(line: &str) -> Option<(&str, Entry)> {
+    let line = line.trim();
+    if line.is_empty() {
+        return None;
+    }
+    if let Ok(e) = serde_json::from_str(line) {
+        return Some((line, e));
+    }
+    let start = line.rfind("{\"capture\"").filter(|&i| i > 0)?;
+    let tail = &line[start..];
+    serde_json::from_str(tail).ok().map(|e| (tail, e))
+}
+
+/// The lines of a journal file (empty when absent).
+fn raw_lines(path: &Path) -> Result<Vec<String>> {
+    let bytes = match std::fs::read(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(e) => return Err(Error::io(path, "reading the journal", e)),
     };
-    Ok(text.lines().filter(|l| !l.trim().is_empty()).filter_map(|l| serde_json::from_str(l).ok()).collect())
+    Ok(String::from_utf8_lossy(&bytes).lines().filter(|l| !l.trim().is_empty()).map(str::to_string).collect())
+}
+
+/// The lines a compaction keeps, in their order: every done/failed line, and the last claimed
+/// line of each version with no done/failed line.
+fn kept_lines(lines: &[String]) -> Vec<&str> {
+    let parsed: Vec<Option<(&str, Entry)>> = lines.iter().map(|l| parse_line(l)).collect();
+    let finished: HashSet<(&str, &str)> =
+        parsed.iter().flatten().filter(|(_, e)| e.is_final()).map(|(_, e)| (e.capture.as_str(), e.version.as_str())).collect();
+    let mut last_claim: HashMap<(&str, &str), usize> = HashMap::new();
+    for (i, (_, e)) in parsed.iter().enumerate().filter_map(|(i, p)| p.as_ref().map(|p| (i, p))) {
+        if !e.is_final() {
+            last_claim.insert((e.capture.as_str(), e.version.as_str()), i);
+        }
+    }
+    parsed
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| {
+            let (text, e) = p.as_ref()?;
+            let key = (e.capture.as_str(), e.version.as_str());
+            let keep = e.is_final() || (!finished.contains(&key) && last_claim.get(&key) == Some(&i));
+            keep.then_some(*text)
+        })
+        .collect()
+}
+
+fn read_lines(path: &Path) -> Result<Vec<Entry>> {
+    Ok(raw_lines(path)?.iter().filter_map(|l| parse_line(l).map(|(_, e)| e)).collect())
 }
 
 /// Seconds since the epoch as `YYYY-MM-DDTHH:MM:SSZ` (proleptic Gregorian, UTC).
@@ -234,4 +497,125 @@ pub fn summary(entries: &[Entry], last_n: usize) -> String {
         out.push_str(&format!("  {} {:<7} {} {}{}\n", e.time, e.state, e.capture, e.version, detail));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("swatch-journal-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn line(capture: &str, version: &str, state: &str) -> Entry {
+        Entry::new(capture, version, state)
+    }
+
+    #[test]
+    fn compaction_keeps_every_finished_version_and_the_last_claim_of_unfinished_ones() {
+        let outbox = tmp("compact");
+        let j = Journal::new(&outbox);
+        for (c, v, s) in [
+            ("a", "1", "claimed"),
+            ("a", "1", "done"),
+            ("a", "2", "claimed"),
+            ("a", "2", "claimed"),
+            ("a", "2", "failed"),
+            ("b", "1", "claimed"),
+            ("b", "1", "claimed"),
+            ("c", "9", "claimed"),
+            ("c", "9", "done"),
+            ("c", "9", "done"),
+        ] {
+            j.append(&line(c, v, s)).unwrap();
+        }
+        // A crash's torn line, then a whole line glued to it by the next append.
+        let mut f = std::fs::OpenOptions::new().append(true).open(outbox.join(JOURNAL)).unwrap();
+        f.write_all(b"{\"capture\":\"d\",\"vers").unwrap();
+        f.write_all(format!("{}\n", serde_json::to_string(&line("d", "1", "done")).unwrap()).as_bytes()).unwrap();
+        drop(f);
+        let before = j.read().unwrap();
+        // 5 lines to drop, 6 to keep: not worth it at start-up (less than half), done on request.
+        assert!(!j.worth_compacting().unwrap());
+        let c = j.compact().unwrap();
+        assert_eq!(c, Compaction { before: 11, after: 6 });
+        let after = j.read().unwrap();
+        let states: Vec<(&str, &str, &str)> = after.iter().map(|e| (e.capture.as_str(), e.version.as_str(), e.state.as_str())).collect();
+        assert_eq!(
+            states,
+            [("a", "1", "done"), ("a", "2", "failed"), ("b", "1", "claimed"), ("c", "9", "done"), ("c", "9", "done"), ("d", "1", "done")]
+        );
+        // Every finished line is kept verbatim.
+        let finals = |es: &[Entry]| es.iter().filter(|e| e.is_final()).cloned().collect::<Vec<_>>();
+        assert_eq!(finals(&before), finals(&after));
+        assert!(!j.worth_compacting().unwrap());
+        assert_eq!(j.compact().unwrap(), Compaction { before: 6, after: 6 });
+        assert!(std::fs::read_dir(&outbox).unwrap().flatten().all(|e| !e.file_name().to_string_lossy().starts_with(COMPACT_TEMP)));
+        std::fs::remove_dir_all(&outbox).unwrap();
+    }
+
+    #[test]
+    fn the_index_reads_only_new_lines_and_follows_a_compaction_by_another_process() {
+        let outbox = tmp("index");
+        let reader = Journal::new(&outbox);
+        let writer = Journal::new(&outbox);
+        assert_eq!(reader.finished("a", "1").unwrap(), None);
+        writer.append(&line("a", "1", "claimed")).unwrap();
+        assert_eq!(reader.finished("a", "1").unwrap(), None);
+        writer.append(&line("a", "1", "done")).unwrap();
+        assert_eq!(reader.finished("a", "1").unwrap().map(|e| e.state), Some("done".into()));
+        // A half-written line is not consumed: once whole, it is read.
+        let mut f = std::fs::OpenOptions::new().append(true).open(outbox.join(JOURNAL)).unwrap();
+        let text = serde_json::to_string(&line("b", "1", "failed")).unwrap();
+        f.write_all(&text.as_bytes()[..10]).unwrap();
+        assert_eq!(reader.finished("b", "1").unwrap(), None);
+        f.write_all(format!("{}\n", &text[10..]).as_bytes()).unwrap();
+        assert!(reader.finished("b", "1").unwrap().is_some());
+        // Another journal object (another daemon) compacts; this one's cursor is on the old
+        // file and must read the new one from its start.
+        for i in 0..5 {
+            writer.append(&line("c", &i.to_string(), "claimed")).unwrap();
+        }
+        writer.compact().unwrap();
+        writer.append(&line("c", "4", "done")).unwrap();
+        assert!(reader.finished("c", "4").unwrap().is_some());
+        assert!(reader.finished("a", "1").unwrap().is_some());
+        // Per-host files are read too.
+        let task = Journal::per_host(&outbox);
+        task.append(&line("s", "1", "done")).unwrap();
+        assert!(reader.finished_versions().unwrap().contains(&("s".to_string(), "1".to_string())));
+        std::fs::remove_dir_all(&outbox).unwrap();
+    }
+
+    #[test]
+    fn no_line_appended_while_another_daemon_compacts_is_lost() {
+        let outbox = tmp("race");
+        let writers: Vec<_> = (0..3)
+            .map(|w| {
+                let j = Journal::new(&outbox);
+                std::thread::spawn(move || {
+                    for i in 0..150 {
+                        j.append(&line(&format!("w{w}"), &i.to_string(), "claimed")).unwrap();
+                        j.append(&line(&format!("w{w}"), &i.to_string(), "done")).unwrap();
+                    }
+                })
+            })
+            .collect();
+        let compactor = Journal::new(&outbox);
+        let mut compactions = 0;
+        while writers.iter().any(|w| !w.is_finished()) {
+            if compactor.compact().unwrap().after > 0 {
+                compactions += 1;
+            }
+        }
+        writers.into_iter().for_each(|w| w.join().unwrap());
+        assert!(compactions > 0);
+        let done: HashSet<(String, String)> =
+            Journal::new(&outbox).read().unwrap().into_iter().filter(|e| e.is_final()).map(|e| (e.capture, e.version)).collect();
+        assert_eq!(done.len(), 450, "every done line survives the compactions");
+        std::fs::remove_dir_all(&outbox).unwrap();
+    }
 }
