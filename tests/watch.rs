@@ -433,3 +433,80 @@ fn a_poison_header_gets_error_json_and_the_capture_beside_it_is_processed() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     outbox_clean(&st.outbox);
 }
+
+// ---- Issue 9 points 6 and 7: journal growth, multi-host staging ----
+
+/// Modification times of every file of a package, to tell a redone package from a kept one.
+fn package_mtimes(dir: &Path) -> Vec<(String, std::time::SystemTime)> {
+    let mut out: Vec<_> = fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| (e.file_name().to_string_lossy().into_owned(), e.metadata().unwrap().modified().unwrap()))
+        .collect();
+    out.sort();
+    out
+}
+
+#[test]
+fn a_restart_after_the_journal_is_compacted_redoes_nothing() {
+    let s = station("compact_restart", 2);
+    for name in ["one", "two"] {
+        put_capture(&s.inbox.join(name));
+    }
+    std::thread::sleep(Duration::from_millis(400));
+    assert!(s.once().status.success());
+    assert_eq!((s.count("one", "done"), s.count("two", "done"), s.journal().len()), (1, 1, 4), "claimed + done each");
+    let before: Vec<_> = ["one", "two"].iter().map(|n| package_mtimes(&s.outbox.join(n))).collect();
+    // The next start compacts (2 claimed lines of 4 can go) and skips both versions.
+    let o = s.once();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("journal compacted"), "{stderr}");
+    let lines = s.journal();
+    assert_eq!(lines.len(), 2, "one done line per version: {lines:?}");
+    assert!(lines.iter().all(|e| e["state"] == "done"));
+    // And again, on the compacted journal: nothing redone, nothing compacted.
+    let o = s.once();
+    assert!(o.status.success());
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("journal compacted"));
+    assert_eq!(s.journal().len(), 2);
+    let after: Vec<_> = ["one", "two"].iter().map(|n| package_mtimes(&s.outbox.join(n))).collect();
+    assert_eq!(before, after, "no package rewritten");
+    outbox_clean(&s.outbox);
+}
+
+#[test]
+fn staging_of_another_host_is_left_alone_and_that_of_a_dead_local_process_is_removed() {
+    let s = station("staging_hosts", 1);
+    fs::create_dir_all(&s.outbox).unwrap();
+    let host = swatch::owner::hostname();
+    // A process of this host that has exited: its pid is free (a reused pid would only keep
+    // the folder, never remove a live one).
+    let mut dead = Command::new("true").spawn().unwrap();
+    dead.wait().unwrap();
+    let live = Command::new("sleep").arg("30").spawn().unwrap();
+    struct Kill(Child);
+    impl Drop for Kill {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let live = Kill(live);
+    let folders = [
+        (format!(".cap.staging-{}@{host}", dead.id()), false),
+        (format!(".cap.old-{}@{host}", dead.id()), false),
+        (format!(".cap.staging-{}@{host}", live.0.id()), true),
+        (format!(".cap.staging-{}@another-host.example", dead.id()), true),
+        (format!(".cap.old-{}@another-host.example", dead.id()), true),
+    ];
+    for (f, _) in &folders {
+        fs::create_dir_all(s.outbox.join(f)).unwrap();
+        fs::write(s.outbox.join(f).join("material.json"), "{}").unwrap();
+    }
+    let o = s.once();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for (f, kept) in &folders {
+        assert_eq!(s.outbox.join(f).join("material.json").is_file(), *kept, "{f}: kept should be {kept}");
+    }
+}
