@@ -13,9 +13,30 @@ use crate::error::{Error, Result};
 /// File name of the manifest inside the calibration folder.
 pub const MANIFEST: &str = "manifest.toml";
 
-/// The crate's own exemplar folder, `calib/mesostructure` (a compile-time path).
+/// Environment variable naming the calibration folder (the one holding `mesostructure/`).
+pub const CALIB_DIR_ENV: &str = "SWATCH_CALIB_DIR";
+
+/// The exemplar folder: the first of `$SWATCH_CALIB_DIR/mesostructure`,
+/// `<executable's folder>/../share/swatch/calib/mesostructure` (where `make install` puts
+/// it) and the source tree's `calib/mesostructure` (a compile-time path: a binary run from
+/// its build folder, or `cargo install`ed while the sources stay) that holds a manifest; when
+/// none does, the first of the first two that applies, so the error names where it was looked
+/// for.
 pub fn default_calib_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("calib").join("mesostructure")
+    let from_env = std::env::var_os(CALIB_DIR_ENV).filter(|v| !v.is_empty()).map(|v| PathBuf::from(v).join("mesostructure"));
+    let installed = std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().and_then(Path::parent).map(|prefix| prefix.join("share/swatch/calib/mesostructure")));
+    let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("calib").join("mesostructure");
+    if let Some(dir) = from_env {
+        return dir; // asked for explicitly: used (and its errors reported) as it is
+    }
+    match installed {
+        Some(dir) if dir.join(MANIFEST).is_file() => dir,
+        _ if source.join(MANIFEST).is_file() => source,
+        Some(dir) => dir,
+        None => source,
+    }
 }
 
 /// One mesostructure exemplar, decoded.
