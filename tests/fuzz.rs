@@ -121,7 +121,7 @@ fn fuzz(target: &str, text: bool, max_len: usize, parse: impl Fn(&[u8])) {
         files.iter().map(|p| std::fs::read(p).unwrap()).collect()
     };
     assert!(!corpus.is_empty(), "{target}: empty corpus");
-    let seed: u64 = std::env::var("SWATCH_FUZZ_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0x5eed_0f_5a7c);
+    let seed: u64 = std::env::var("SWATCH_FUZZ_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0x005e_ed0f_5a7c);
     let budget = Duration::from_secs_f64(std::env::var("SWATCH_FUZZ_SECONDS").ok().and_then(|v| v.parse().ok()).unwrap_or(8.0));
     let mut rng = Rng(seed ^ target.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, c| (h ^ c as u64).wrapping_mul(0x100_0000_01b3)) | 1);
     let findings = Path::new(env!("CARGO_TARGET_TMPDIR")).join("fuzz-findings");
@@ -149,11 +149,15 @@ fn fuzz(target: &str, text: bool, max_len: usize, parse: impl Fn(&[u8])) {
     println!("fuzz {target}: {} corpus files and {n} mutations in {:.1} s, no panic", corpus.len(), t.elapsed().as_secs_f64());
 }
 
-/// A scratch file for `target`'s inputs (the parsers that read files read this one).
-fn input_file(target: &str, name: &str) -> PathBuf {
+/// Fuzzes `read` of a file called `file_name` holding each input (the parsers that read files).
+fn fuzz_file(target: &str, file_name: &str, read: impl Fn(&Path)) {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("fuzz-inputs").join(target);
     std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    let path = dir.join(file_name);
+    fuzz(target, false, 64 << 10, |b| {
+        std::fs::write(&path, b).unwrap();
+        read(&path);
+    });
 }
 
 #[test]
@@ -182,28 +186,22 @@ fn exif() {
 
 #[test]
 fn exr_header() {
-    let path = input_file("exr_header", "exemplar.exr");
-    fuzz("exr_header", false, 64 << 10, |b| {
-        std::fs::write(&path, b).unwrap();
-        let _ = swatch::io::read_radiance(&path);
+    fuzz_file("exr_header", "exemplar.exr", |p| {
+        let _ = swatch::io::read_radiance(p);
     });
 }
 
 #[test]
 fn png_mask() {
-    let path = input_file("png_mask", "mask.png");
-    fuzz("png_mask", false, 64 << 10, |b| {
-        std::fs::write(&path, b).unwrap();
-        let _ = swatch::io::read_mask(&path);
+    fuzz_file("png_mask", "mask.png", |p| {
+        let _ = swatch::io::read_mask(p);
     });
 }
 
 #[test]
 fn jpeg_bracket() {
-    let path = input_file("jpeg_bracket", "IMG_0001.jpg");
-    fuzz("jpeg_bracket", false, 64 << 10, |b| {
-        std::fs::write(&path, b).unwrap();
-        let _ = swatch::hdr::brackets::read_bracket(&path, None);
+    fuzz_file("jpeg_bracket", "IMG_0001.jpg", |p| {
+        let _ = swatch::hdr::brackets::read_bracket(p, None);
     });
 }
 

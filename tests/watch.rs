@@ -292,7 +292,10 @@ fn once_drains_exits_and_status_summarises_the_journal() {
     let log = String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(o.status.success(), "{log}");
     assert!(log.contains("skipped"), "{log}");
-    assert_eq!(st.journal().len(), lines);
+    // Nothing appended; the start compacted the journal to its 3 final lines (issue 9 point 6).
+    let finals = st.journal();
+    assert_eq!(finals.len(), lines / 2, "{finals:?}");
+    assert!(finals.iter().all(|e| e["state"] == "done" || e["state"] == "failed"), "{finals:?}");
 
     // A capture changed after processing is a new version: processed again, package replaced.
     let toml = st.inbox.join("good1/capture.toml");

@@ -232,8 +232,12 @@ impl Journal {
                 let _ = std::fs::File::open(dir).and_then(|d| d.sync_all());
             }
         }
-        if self.path == self.main && entry.is_final() && self.grown_since_compaction()? {
-            self.compact()?;
+        // The line is written: a compaction that fails is logged, not reported as this append's failure.
+        if self.path == self.main && entry.is_final() && self.grown_since_compaction().unwrap_or(false) {
+            match self.compact() {
+                Ok(c) => tracing::info!(before = c.before, after = c.after, "journal compacted"),
+                Err(e) => tracing::warn!("compacting the journal: {e}"),
+            }
         }
         Ok(())
     }
