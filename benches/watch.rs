@@ -48,12 +48,14 @@ fn main() {
     assert!(status.success() && packages == n, "not every capture became a package");
 
     // What the daemon pays after every job for the operator's pages: index.html + queue.json
-    // over this outbox (journal and every material.json read), and `swatch status`.
+    // over this outbox (the journal read incrementally by the daemon's one reader, the newest
+    // packages' material.json read), and `swatch status`.
     let outbox = root.join("outbox");
+    let journal = swatch::watch::Journal::new(&outbox);
     let mut refresh_ms: Vec<f64> = (0..10)
         .map(|_| {
             let t = Instant::now();
-            swatch::report::index::refresh(&outbox, swatch::report::QueueState::now(0, 0, Vec::new(), false)).expect("index refresh");
+            swatch::report::index::refresh(&journal, &outbox, swatch::report::QueueState::now(0, 0, Vec::new(), false)).expect("index refresh");
             t.elapsed().as_secs_f64() * 1e3
         })
         .collect();

@@ -551,7 +551,8 @@ fn a_full_or_read_only_outbox_is_retried_never_turned_into_error_json_and_once_e
         assert_eq!(st.count("disk", "failed"), 0, "{what}: nothing journalled final\n{log}");
         assert_eq!(st.count("disk", "done"), 1);
         if journalled {
-            assert_eq!(st.count("disk", "claimed"), 1 + 3, "{what}: three tries\n{log}");
+            // The start compacted the first version's claimed + done to its done line.
+            assert_eq!(st.count("disk", "claimed"), 3, "{what}: three tries\n{log}");
         }
         outbox_clean(&st.outbox);
         let mut f = fs::OpenOptions::new().append(true).open(&filler).unwrap();
@@ -610,13 +611,16 @@ fn odd_capture_names_are_handled_and_logged_and_station_files_keep_their_place()
     assert!(log.contains("not processed for their names"), "--once says so at the end\n{log}");
     outbox_clean(&st.outbox);
 
-    // The next start is fine: nothing redone, the same refusals.
-    let lines = st.journal().len();
+    // The next start is fine: nothing redone (it may compact the claimed lines away, so the
+    // finished lines are compared), the same refusals.
+    let finished = |st: &Station| st.journal().into_iter().filter(|e| e["state"] != "claimed").collect::<Vec<_>>();
+    let before = finished(&st);
     let o = st.once();
     let log = String::from_utf8_lossy(&o.stderr).into_owned();
     assert_eq!(o.status.code(), Some(1), "{log}");
     assert!(log.contains("skipped") && log.contains("not processed for their names") && !log.contains("failed at"), "{log}");
-    assert_eq!(st.journal().len(), lines);
+    assert_eq!(finished(&st), before);
+    assert!(st.journal().iter().all(|e| e["state"] != "claimed"), "no version claimed again");
 }
 
 #[test]

@@ -46,7 +46,17 @@ pub fn html(summary: &StationSummary) -> String {
     for r in &summary.rows {
         card(&mut h, r);
     }
-    h.push_str("</div>\n</body></html>\n");
+    h.push_str("</div>\n");
+    if summary.older > 0 {
+        let _ = writeln!(
+            h,
+            "<p class=\"muted\" id=\"older\">and {} older capture(s), not shown here (the page keeps the newest {INDEX_MAX_ROWS}): \
+             <code>swatch status {} --last N</code> lists them</p>",
+            summary.older,
+            esc(&summary.outbox.display().to_string())
+        );
+    }
+    h.push_str("</body></html>\n");
     h
 }
 
@@ -132,10 +142,15 @@ pub fn write(summary: &StationSummary) -> Result<()> {
     super::write_text_atomically(&summary.outbox.join(INDEX_FILE), &html(summary))
 }
 
+/// Captures the station index shows at most, the newest (a contact sheet of thousands would
+/// not load in a browser, and each row reads its package's material.json).
+pub const INDEX_MAX_ROWS: usize = 200;
+
 /// Rewrites the outbox's index.html and queue.json for `queue` (the daemon's call after every
-/// job). Reads the journal and every package's material.json.
-pub fn refresh(outbox: &Path, queue: super::QueueState) -> Result<()> {
+/// job). `journal` (kept by the caller between calls) reads only what was appended since the
+/// last call, and only the newest [`INDEX_MAX_ROWS`] packages' material.json are read, so a
+/// refresh costs the same with 10 or 10,000 captures journalled.
+pub fn refresh(journal: &crate::watch::Journal, outbox: &Path, queue: super::QueueState) -> Result<()> {
     queue.write(outbox)?;
-    let entries = crate::watch::Journal::new(outbox).read()?;
-    write(&StationSummary::from_entries(outbox, &entries, Some(queue))?)
+    write(&StationSummary::from_view(outbox, journal.view()?, Some(queue), Some(INDEX_MAX_ROWS))?)
 }

@@ -3,14 +3,13 @@
 //! state the daemon leaves in `outbox/queue.json`. `outbox/index.html` ([`super::index`]) and
 //! `swatch status` ([`StationSummary::text`]) show this one summary.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::error::{Error, Result};
-use crate::watch::journal::{Entry, Journal};
+use crate::watch::journal::{Entry, Journal, JournalView};
 
 /// File name of the queue state in the outbox.
 pub const QUEUE_FILE: &str = "queue.json";
@@ -196,6 +195,8 @@ pub struct StationSummary {
     pub claimed: usize,
     /// The daemon's queue state, when one was written.
     pub queue: Option<QueueState>,
+    /// Captures older than the rows kept (not listed; `swatch status --last N` lists them).
+    pub older: usize,
 }
 
 fn read_json(path: &Path) -> Result<Value> {
@@ -207,25 +208,23 @@ impl StationSummary {
     /// Gathers the summary of `outbox` from `entries` (its journal) and its folders; `queue`
     /// is the daemon's state (read from queue.json when `None`).
     pub fn from_entries(outbox: &Path, entries: &[Entry], queue: Option<QueueState>) -> Result<Self> {
-        // Final state of each (capture, version), as the journal summary counts them.
-        let mut versions: BTreeMap<(&str, &str), &Entry> = BTreeMap::new();
-        let mut latest: BTreeMap<&str, &Entry> = BTreeMap::new();
-        for e in entries {
-            let slot = versions.entry((e.capture.as_str(), e.version.as_str())).or_insert(e);
-            if e.is_final() || !slot.is_final() {
-                *slot = e;
-            }
-            latest.insert(e.capture.as_str(), e);
-        }
-        let count = |s: &str| versions.values().filter(|e| e.state == s).count();
-        let (done, failed, claimed) = (count("done"), count("failed"), count("claimed"));
-        let mut rows: Vec<Row> = latest.values().map(|e| row(outbox, e)).collect();
-        rows.sort_by(|a, b| b.unix_ms.cmp(&a.unix_ms).then_with(|| a.capture.cmp(&b.capture)));
+        Self::from_view(outbox, JournalView::of_entries(entries), queue, None)
+    }
+
+    /// The summary of `view` (the journal as [`Journal::view`] reads it), with at most
+    /// `max_rows` rows, the newest (only their packages are read); `queue` as for
+    /// [`Self::from_entries`].
+    pub fn from_view(outbox: &Path, view: JournalView, queue: Option<QueueState>, max_rows: Option<usize>) -> Result<Self> {
+        let mut latest = view.latest;
+        latest.sort_by(|a, b| b.unix_ms.cmp(&a.unix_ms).then_with(|| a.capture.cmp(&b.capture)));
+        let kept = max_rows.unwrap_or(latest.len()).min(latest.len());
+        let older = latest.len() - kept;
+        let rows: Vec<Row> = latest[..kept].iter().map(|e| row(outbox, e)).collect();
         let queue = match queue {
             Some(q) => Some(q),
             None => QueueState::read(outbox)?,
         };
-        Ok(Self { outbox: outbox.to_path_buf(), rows, done, failed, claimed, queue })
+        Ok(Self { outbox: outbox.to_path_buf(), rows, done: view.done, failed: view.failed, claimed: view.claimed, queue, older })
     }
 
     /// Reads the journal and folders of `outbox` (an error when it has no journal).
@@ -264,7 +263,7 @@ impl StationSummary {
     pub fn text(&self, last: usize) -> String {
         let mut out = format!("station: {}\n", self.queue_line());
         let shown = self.rows.len().min(last);
-        out.push_str(&format!("captures, newest first ({shown} of {}):\n", self.rows.len()));
+        out.push_str(&format!("captures, newest first ({shown} of {}):\n", self.rows.len() + self.older));
         let width = self.rows.iter().take(shown).map(|r| r.capture.chars().count()).max().unwrap_or(7).max(7);
         out.push_str(&format!(
             "  {:<width$}  {:<7}  {:<20}  {:>8}  {:<22}  {:>7}  {:>7}  warnings\n",
@@ -348,6 +347,17 @@ mod tests {
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d
+    }
+
+    #[test]
+    fn the_index_keeps_the_newest_rows_and_counts_the_older_ones() {
+        let outbox = scratch("older");
+        let entries: Vec<Entry> = (0..5).map(|i| entry(&format!("c{i}"), "v", "done", 10 + i as u64)).collect();
+        let s = StationSummary::from_view(&outbox, JournalView::of_entries(&entries), None, Some(2)).unwrap();
+        assert_eq!(s.rows.iter().map(|r| r.capture.as_str()).collect::<Vec<_>>(), ["c4", "c3"]);
+        assert_eq!((s.older, s.done), (3, 5));
+        assert!(crate::report::index::html(&s).contains("and 3 older capture(s)"));
+        assert!(s.text(10).contains("(2 of 5)"));
     }
 
     #[test]

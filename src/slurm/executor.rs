@@ -6,7 +6,7 @@
 //! `max_submissions` times. `--once` returns when every complete capture is journalled done or
 //! failed (or given up) and none is still settling.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashSet;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -59,7 +59,8 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
     let mut summary = RunSummary::default();
     let mut given_up: HashSet<(String, String)> = HashSet::new();
     // Finished before this run: not counted in its summary.
-    let finished_before: HashSet<(String, String)> = submit::finished_versions(&cfg.outbox)?;
+    let journal = crate::watch::Journal::new(&cfg.outbox);
+    let finished_before: HashSet<(String, String)> = journal.finished_versions()?;
     loop {
         if stop.load(Ordering::SeqCst) {
             break;
@@ -78,20 +79,17 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
                 }
             }
         }
-        let entries = crate::watch::Journal::new(&cfg.outbox).read()?;
-        let mut finished: HashMap<(String, String), bool> = HashMap::new();
-        for e in entries.iter().filter(|e| e.is_final()) {
-            finished.insert((e.capture.clone(), e.version.clone()), e.state == "done");
-        }
+        // Read incrementally: each poll reads only the lines appended since the last one.
+        let finished_set: HashSet<(String, String)> = journal.finished_versions()?;
         let scan = scanner.scan(&cfg.inbox, settle, confirm);
         for name in &scan.new {
             info!(capture = %name, "capture seen");
         }
         for r in &scan.ready {
             let key = (r.name.clone(), r.version.clone());
-            if let Some(done) = finished.get(&key) {
+            if let Some(line) = finished_set.contains(&key).then(|| journal.finished(&r.name, &r.version)).transpose()?.flatten() {
                 if !finished_before.contains(&key) && counted.insert(key) {
-                    if *done {
+                    if line.state == "done" {
                         summary.done += 1;
                     } else {
                         summary.failed += 1;
@@ -99,7 +97,6 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
                 }
             }
         }
-        let finished_set: HashSet<(String, String)> = finished.keys().cloned().collect();
         let mut s = SubmitSummary::default();
         let candidates: Vec<Ready> = scan.ready.iter().filter(|r| !just_submitted.contains(&(r.name.clone(), r.version.clone()))).cloned().collect();
         let todo = submit::select(candidates, &view, &finished_set, settings.max_submissions, &mut s);
@@ -128,7 +125,7 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
                 .ready
                 .iter()
                 .map(|r| (r.name.clone(), r.version.clone()))
-                .filter(|k| !finished.contains_key(k) && !given_up.contains(k))
+                .filter(|k| !finished_set.contains(k) && !given_up.contains(k))
                 .count();
             if open == 0 && scan.pending == 0 {
                 break;

@@ -201,7 +201,7 @@ pub fn select(ready: Vec<Ready>, view: &QueueView, finished: &HashSet<(String, S
 
 /// Journalled done or failed capture versions of `outbox`.
 pub fn finished_versions(outbox: &Path) -> Result<HashSet<(String, String)>> {
-    Ok(Journal::new(outbox).read()?.into_iter().filter(|e| e.is_final()).map(|e| (e.capture, e.version)).collect())
+    Journal::new(outbox).finished_versions()
 }
 
 /// `swatch submit`: one pass over the inbox.

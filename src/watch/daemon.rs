@@ -355,6 +355,8 @@ type Running = Arc<std::sync::Mutex<HashSet<String>>>;
 #[derive(Default)]
 struct Pages {
     last: Option<(usize, usize, Vec<String>, RunSummary, bool)>,
+    /// The journal as the pages read it (incrementally, between refreshes).
+    journal: Option<Journal>,
 }
 
 impl Pages {
@@ -374,7 +376,8 @@ impl Pages {
         let state = crate::report::QueueState::now(waiting, arriving, running, daemon_running);
         // Written or not, not tried again before what it shows changes (a full outbox would
         // otherwise get a try and a log line every turn of the loop).
-        if let Err(e) = crate::report::index::refresh(outbox, state) {
+        let journal = self.journal.get_or_insert_with(|| Journal::new(outbox));
+        if let Err(e) = crate::report::index::refresh(journal, outbox, state) {
             warn!("writing the station index: {e}");
         }
         self.last = Some(key);

@@ -103,6 +103,53 @@ impl Entry {
     }
 }
 
+/// Whether `state` ends the work on a version.
+fn is_final_state(state: &str) -> bool {
+    state == "done" || state == "failed"
+}
+
+/// The journal as the station's pages show it.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct JournalView {
+    /// The latest line (by time) of each capture, in no particular order.
+    pub latest: Vec<Entry>,
+    /// Versions whose last word is done.
+    pub done: usize,
+    /// Versions whose last word is failed.
+    pub failed: usize,
+    /// Versions claimed and not finished.
+    pub claimed: usize,
+}
+
+impl JournalView {
+    fn from_parts<'a>(latest: Vec<Entry>, states: impl Iterator<Item = &'a str>) -> Self {
+        let mut v = Self { latest, ..Self::default() };
+        for st in states {
+            match st {
+                "done" => v.done += 1,
+                "failed" => v.failed += 1,
+                "claimed" => v.claimed += 1,
+                _ => {}
+            }
+        }
+        v
+    }
+
+    /// The view of `entries` (every line, in time order), as [`Journal::view`] reads it.
+    pub fn of_entries(entries: &[Entry]) -> Self {
+        let mut latest: HashMap<&str, &Entry> = HashMap::new();
+        let mut states: HashMap<(&str, &str), &str> = HashMap::new();
+        for e in entries {
+            let st = states.entry((e.capture.as_str(), e.version.as_str())).or_insert(e.state.as_str());
+            if e.is_final() || !is_final_state(st) {
+                *st = e.state.as_str();
+            }
+            latest.insert(e.capture.as_str(), e);
+        }
+        Self::from_parts(latest.into_values().cloned().collect(), states.into_values())
+    }
+}
+
 /// What one compaction did.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Compaction {
@@ -129,6 +176,11 @@ struct FileCursor {
 struct Index {
     /// The last done/failed line of each (capture, version).
     finished: HashMap<(String, String), Entry>,
+    /// The latest line (by time) of each capture, for the station's pages.
+    latest: HashMap<String, Entry>,
+    /// The state of each (capture, version): its last line, a final one never replaced by a
+    /// claim.
+    states: HashMap<(String, String), String>,
     cursors: HashMap<PathBuf, FileCursor>,
     /// Lines of `journal.jsonl` after its last compaction (or when first read).
     main_baseline: Option<usize>,
@@ -261,6 +313,15 @@ impl Journal {
         Ok(index.finished.get(&(capture.to_string(), version.to_string())).cloned())
     }
 
+    /// What the station's pages show: the latest line of each capture and the versions done,
+    /// failed and only claimed, read incrementally as [`Self::finished`] (the work of a call
+    /// grows with what was appended since the last, not with the journal).
+    pub fn view(&self) -> Result<JournalView> {
+        let mut index = self.index.lock().unwrap_or_else(|p| p.into_inner());
+        self.catch_up(&mut index)?;
+        Ok(JournalView::from_parts(index.latest.values().cloned().collect(), index.states.values().map(String::as_str)))
+    }
+
     /// Every (capture, version) journalled done or failed, read incrementally as [`Self::finished`].
     pub fn finished_versions(&self) -> Result<HashSet<(String, String)>> {
         let mut index = self.index.lock().unwrap_or_else(|p| p.into_inner());
@@ -381,8 +442,15 @@ fn catch_up_file(index: &mut Index, path: &Path) -> Result<usize> {
     for line in text.lines() {
         cursor.lines += 1;
         if let Some((_, e)) = parse_line(line) {
+            let key = (e.capture.clone(), e.version.clone());
+            if index.states.get(&key).is_none_or(|st| e.is_final() || !is_final_state(st)) {
+                index.states.insert(key.clone(), e.state.clone());
+            }
+            if index.latest.get(&e.capture).is_none_or(|l| e.unix_ms >= l.unix_ms) {
+                index.latest.insert(e.capture.clone(), e.clone());
+            }
             if e.is_final() {
-                index.finished.insert((e.capture.clone(), e.version.clone()), e);
+                index.finished.insert(key, e);
             }
         }
     }
@@ -516,6 +584,36 @@ mod tests {
 
     fn line(capture: &str, version: &str, state: &str) -> Entry {
         Entry::new(capture, version, state)
+    }
+
+    /// The pages' incremental view equals the view of a full read, after appends and after a
+    /// compaction (which re-reads the new file from its start).
+    #[test]
+    fn the_incremental_view_equals_the_view_of_a_full_read() {
+        let outbox = tmp("view");
+        let j = Journal::new(&outbox);
+        let sorted = |mut v: JournalView| {
+            v.latest.sort_by(|a, b| a.capture.cmp(&b.capture));
+            v
+        };
+        let check = |j: &Journal| {
+            let full = sorted(JournalView::of_entries(&j.read().unwrap()));
+            assert_eq!(sorted(j.view().unwrap()), full);
+            full
+        };
+        for (c, v, st) in [("a", "1", "claimed"), ("a", "1", "done"), ("b", "1", "claimed")] {
+            j.append(&line(c, v, st)).unwrap();
+        }
+        let first = check(&j);
+        assert_eq!((first.done, first.failed, first.claimed, first.latest.len()), (1, 0, 1, 2));
+        for (c, v, st) in [("b", "1", "failed"), ("a", "2", "claimed"), ("a", "2", "claimed"), ("c", "1", "claimed"), ("c", "1", "done")] {
+            j.append(&line(c, v, st)).unwrap();
+        }
+        let second = check(&j);
+        assert_eq!((second.done, second.failed, second.claimed, second.latest.len()), (2, 1, 1, 3));
+        assert_eq!(second.latest.iter().find(|e| e.capture == "a").map(|e| (e.version.as_str(), e.state.as_str())), Some(("2", "claimed")));
+        j.compact().unwrap();
+        assert_eq!(check(&j), second);
     }
 
     #[test]

@@ -12,4 +12,4 @@ pub mod scan;
 
 pub use config::{OnFinished, Overrides, StationConfig};
 pub use daemon::{run, RunSummary};
-pub use journal::{Entry, Journal};
+pub use journal::{Entry, Journal, JournalView};
