@@ -80,16 +80,16 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
             }
         }
         // Read incrementally: each poll reads only the lines appended since the last one.
-        let finished_set: HashSet<(String, String)> = journal.finished_versions()?;
+        let finished = journal.finished_outcomes()?;
         let scan = scanner.scan(&cfg.inbox, settle, confirm);
         for name in &scan.new {
             info!(capture = %name, "capture seen");
         }
         for r in &scan.ready {
             let key = (r.name.clone(), r.version.clone());
-            if let Some(line) = finished_set.contains(&key).then(|| journal.finished(&r.name, &r.version)).transpose()?.flatten() {
+            if let Some(&done) = finished.get(&key) {
                 if !finished_before.contains(&key) && counted.insert(key) {
-                    if line.state == "done" {
+                    if done {
                         summary.done += 1;
                     } else {
                         summary.failed += 1;
@@ -99,6 +99,7 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
         }
         let mut s = SubmitSummary::default();
         let candidates: Vec<Ready> = scan.ready.iter().filter(|r| !just_submitted.contains(&(r.name.clone(), r.version.clone()))).cloned().collect();
+        let finished_set: HashSet<(String, String)> = finished.keys().cloned().collect();
         let todo = submit::select(candidates, &view, &finished_set, settings.max_submissions, &mut s);
         for name in &s.given_up {
             if let Some(r) = scan.ready.iter().find(|r| &r.name == name) {
@@ -125,7 +126,7 @@ pub fn run(cfg: &StationConfig, once: bool, stop: Arc<AtomicBool>) -> Result<Run
                 .ready
                 .iter()
                 .map(|r| (r.name.clone(), r.version.clone()))
-                .filter(|k| !finished_set.contains(k) && !given_up.contains(k))
+                .filter(|k| !finished.contains_key(k) && !given_up.contains(k))
                 .count();
             if open == 0 && scan.pending == 0 {
                 break;

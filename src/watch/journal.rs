@@ -99,7 +99,7 @@ impl Entry {
 
     /// Whether this line ends the work on its version.
     pub fn is_final(&self) -> bool {
-        self.state == "done" || self.state == "failed"
+        is_final_state(&self.state)
     }
 }
 
@@ -135,18 +135,14 @@ impl JournalView {
         v
     }
 
-    /// The view of `entries` (every line, in time order), as [`Journal::view`] reads it.
+    /// The view of `entries` (every line, in time order), by the rules [`Journal::view`] reads
+    /// the files with.
     pub fn of_entries(entries: &[Entry]) -> Self {
-        let mut latest: HashMap<&str, &Entry> = HashMap::new();
-        let mut states: HashMap<(&str, &str), &str> = HashMap::new();
+        let mut index = Index::default();
         for e in entries {
-            let st = states.entry((e.capture.as_str(), e.version.as_str())).or_insert(e.state.as_str());
-            if e.is_final() || !is_final_state(st) {
-                *st = e.state.as_str();
-            }
-            latest.insert(e.capture.as_str(), e);
+            index.note(e.clone());
         }
-        Self::from_parts(latest.into_values().cloned().collect(), states.into_values())
+        index.view()
     }
 }
 
@@ -184,6 +180,27 @@ struct Index {
     cursors: HashMap<PathBuf, FileCursor>,
     /// Lines of `journal.jsonl` after its last compaction (or when first read).
     main_baseline: Option<usize>,
+}
+
+impl Index {
+    /// Takes in one journal line: the latest line of its capture (by time), the state of its
+    /// version (a final one never replaced by a claim), and the version's last final line.
+    fn note(&mut self, e: Entry) {
+        let key = (e.capture.clone(), e.version.clone());
+        if self.states.get(&key).is_none_or(|st| e.is_final() || !is_final_state(st)) {
+            self.states.insert(key.clone(), e.state.clone());
+        }
+        if self.latest.get(&e.capture).is_none_or(|l| e.unix_ms >= l.unix_ms) {
+            self.latest.insert(e.capture.clone(), e.clone());
+        }
+        if e.is_final() {
+            self.finished.insert(key, e);
+        }
+    }
+
+    fn view(&self) -> JournalView {
+        JournalView::from_parts(self.latest.values().cloned().collect(), self.states.values().map(String::as_str))
+    }
 }
 
 /// The journal of one outbox.
@@ -319,7 +336,15 @@ impl Journal {
     pub fn view(&self) -> Result<JournalView> {
         let mut index = self.index.lock().unwrap_or_else(|p| p.into_inner());
         self.catch_up(&mut index)?;
-        Ok(JournalView::from_parts(index.latest.values().cloned().collect(), index.states.values().map(String::as_str)))
+        Ok(index.view())
+    }
+
+    /// Every (capture, version) journalled done or failed, and whether it was done, read
+    /// incrementally as [`Self::finished`].
+    pub fn finished_outcomes(&self) -> Result<HashMap<(String, String), bool>> {
+        let mut index = self.index.lock().unwrap_or_else(|p| p.into_inner());
+        self.catch_up(&mut index)?;
+        Ok(index.finished.iter().map(|(k, e)| (k.clone(), e.state == "done")).collect())
     }
 
     /// Every (capture, version) journalled done or failed, read incrementally as [`Self::finished`].
@@ -439,22 +464,14 @@ fn catch_up_file(index: &mut Index, path: &Path) -> Result<usize> {
     let whole = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
     cursor.offset += whole as u64;
     let text = String::from_utf8_lossy(&bytes[..whole]);
+    cursor.lines += text.lines().count();
+    let lines = cursor.lines;
     for line in text.lines() {
-        cursor.lines += 1;
         if let Some((_, e)) = parse_line(line) {
-            let key = (e.capture.clone(), e.version.clone());
-            if index.states.get(&key).is_none_or(|st| e.is_final() || !is_final_state(st)) {
-                index.states.insert(key.clone(), e.state.clone());
-            }
-            if index.latest.get(&e.capture).is_none_or(|l| e.unix_ms >= l.unix_ms) {
-                index.latest.insert(e.capture.clone(), e.clone());
-            }
-            if e.is_final() {
-                index.finished.insert(key, e);
-            }
+            index.note(e);
         }
     }
-    Ok(cursor.lines)
+    Ok(lines)
 }
 
 /// One journal line parsed: the JSON text and its entry. A line glued to the torn remains of
