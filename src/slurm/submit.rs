@@ -199,11 +199,6 @@ pub fn select(ready: Vec<Ready>, view: &QueueView, finished: &HashSet<(String, S
     out
 }
 
-/// Journalled done or failed capture versions of `outbox`.
-pub fn finished_versions(outbox: &Path) -> Result<HashSet<(String, String)>> {
-    Journal::new(outbox).finished_versions()
-}
-
 /// `swatch submit`: one pass over the inbox.
 pub fn submit(inbox: &Path, settle: Duration, settings: &BatchSettings) -> Result<SubmitSummary> {
     if !inbox.is_dir() {
@@ -215,7 +210,7 @@ pub fn submit(inbox: &Path, settle: Duration, settings: &BatchSettings) -> Resul
     // before this read, so it is not taken for lost.
     let view = QueueView::read(&settings.outbox)?;
     job::remove_stale_staging(&settings.outbox, &Owner::this(), &view.liveness(), None);
-    let finished = finished_versions(&settings.outbox)?;
+    let finished = Journal::new(&settings.outbox).finished_versions()?;
     let (ready, pending) = complete_captures(inbox, settle, Duration::from_millis(100));
     let mut summary = SubmitSummary { not_complete: pending, ..SubmitSummary::default() };
     let todo = select(ready, &view, &finished, settings.max_submissions, &mut summary);
