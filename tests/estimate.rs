@@ -5,6 +5,7 @@
 use crate::need_shared;
 use std::path::Path;
 use swatch::brdf::Brdf;
+use swatch::estimate::robust::Surface;
 use swatch::estimate::{estimate, Estimate, EstimatorSettings, Method, Speed};
 use swatch::probe::{load_probe, Probe, ProbeLayout};
 use swatch::render::shapes::{render_shape_supersampled, Shape};
@@ -301,10 +302,12 @@ fn default_estimate(photo: &swatch::image::RgbImage, mask: &swatch::image::Mask,
     est
 }
 
-/// The same material photographed k times brighter: albedos x k within 2 % and m within 6 %.
-/// The targets are 1 % and 3 %; measured: albedos up to 1.3 % (k = 0.9; Schlick's
-/// Fresnel tail does not scale with rho_s, so the model itself is not exactly equivariant) and
-/// m up to 5.3 % (k = 1.01: the profile has two shallow basins near its minimum).
+/// The same material photographed k times brighter: albedos x k within 3 % and m within 6 %.
+/// The targets are 1 % and 3 %. Schlick's Fresnel tail, (1 - F0)(1 - h.v)^5, does not
+/// scale with rho_s, so the model itself is not equivariant and the best fit to photo x k is not
+/// albedos x k. Measured with the exact (triangle) surface distance: albedos up to 2.6 % (k =
+/// 0.9: rho_s +2.6 %, rho_d -1.3 %; 1.4 % at k = 1.01, the albedo search's own tolerance), m
+/// within 0.7 % (with the tangent plane before: albedos 1.3 %, m 5.3 %).
 #[test]
 fn exposure_scales_the_albedos_and_leaves_roughness() {
     let (integ, photo, mask, _) = invariance_scene();
@@ -321,12 +324,12 @@ fn exposure_scales_the_albedos_and_leaves_roughness() {
 }
 
 /// Relative change of the albedos under an exposure change that the tests allow (see above).
-const EXPOSURE_ALBEDO_TOLERANCE: f32 = 0.02;
+const EXPOSURE_ALBEDO_TOLERANCE: f32 = 0.03;
 /// Relative change of m under an exposure change that the tests allow (see above).
 const EXPOSURE_ROUGHNESS_TOLERANCE: f32 = 0.06;
 
-/// The probe k times brighter (the photo unchanged): albedos / k within 2 %, m within 6 %
-/// (measured 1.8 % and 2.5 %).
+/// The probe k times brighter (the photo unchanged): albedos / k within 3 %, m within 6 %
+/// (measured 2.3 % and 0.8 %; the Fresnel tail as above).
 #[test]
 fn probe_scale_divides_the_albedos_and_leaves_roughness() {
     let (integ, photo, mask, _) = invariance_scene();
@@ -517,7 +520,8 @@ fn scattered_departures_are_not_evidence() {
 /// A convex render with a cast shadow painted in (a band over a third of the object darkened to
 /// 35 %, as if an occluder hid most of the probe there): the automatic choice (`auto`, the
 /// default) sees the evidence, models shadowing and records why; on the same render
-/// without the shadow it models nothing.
+/// without the shadow it models nothing. The surface distance follows (`robust.surface`
+/// `auto`): the exact triangles on the clean render, the plane once shadowing is modelled.
 /// What the term does to the estimate is measured on the dev set (`cargo bench --bench devset`),
 /// not here (a uniform 35 % darkening is not what self-shadowing does to a real photo).
 #[test]
@@ -529,6 +533,7 @@ fn painted_shadow_is_detected_and_recorded() {
     let clean = auto(&photo);
     let terms = clean.model_terms.expect("robust estimates record their terms");
     assert!(!terms.shadowing.used && !terms.interreflection.used, "clean convex render: {terms:?}");
+    assert_eq!(terms.surface, Surface::Triangles, "clean convex render: {terms:?}");
     let mut shadowed = photo.clone();
     let (w, h) = (photo.width, photo.height);
     for y in 0..h {
@@ -542,6 +547,7 @@ fn painted_shadow_is_detected_and_recorded() {
     let terms = auto(&shadowed).model_terms.expect("terms");
     assert!(terms.shadowing.used, "{terms:?}");
     assert!(terms.shadowing.evidence > 3.0 * terms.shadowing.threshold, "{terms:?}");
+    assert_eq!(terms.surface, Surface::Plane, "{terms:?}");
 }
 
 /// The highlight patches go to distinct bright lights, brightest first: two suns far apart get

@@ -17,7 +17,7 @@ use crate::render::{diffuse_basis, specular_basis, AnalysisSphere, Integrator};
 use glam::{Vec3, Vec4};
 use prepare::{PrefilterParams, PreparedPhoto};
 use rayon::prelude::*;
-use robust::{ModelTerms, PhotoCloud, RobustParams, SphereSamples, EVIDENCE_SIGMAS};
+use robust::{ModelTerms, PhotoCloud, RobustParams, SphereSamples, Surface, EVIDENCE_SIGMAS};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -422,7 +422,9 @@ fn robust_search(
     timings.insert("highlight_check".into(), ms_since(t));
     if excess < HIGHLIGHT_FRACTION {
         // Diffuse only; refitted with the departures its residuals show.
-        let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &lambert, diffuse_fit.theta, EVIDENCE_SIGMAS, prepared)?, params.departures, params.evidence_fraction);
+        let mut terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &lambert, diffuse_fit.theta, EVIDENCE_SIGMAS, prepared)?, params.departures, params.evidence_fraction, params.surface);
+        // A diffuse-only sphere's colours vary slowly: its fit keeps the plane.
+        terms.surface = Surface::Plane;
         let mut fit = diffuse_fit;
         if terms.any() {
             cloud.set_terms(terms.terms());
@@ -445,9 +447,10 @@ fn robust_search(
     let best = fits[chosen];
     let at_best = SphereSamples::render(integrator, sphere, base_cd, best.roughness, params);
     let theta = Vec4::new(best.diffuse_albedo[0], best.diffuse_albedo[1], best.diffuse_albedo[2], best.specular_albedo);
-    let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &at_best, theta, EVIDENCE_SIGMAS, prepared)?, params.departures, params.evidence_fraction);
-    if terms.any() {
+    let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &at_best, theta, EVIDENCE_SIGMAS, prepared)?, params.departures, params.evidence_fraction, params.surface);
+    if terms.any() || terms.surface != Surface::Plane {
         cloud.set_terms(terms.terms());
+        cloud.set_surface(terms.surface);
         (fits, chosen) = profile_search(&cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
     }
     timings.insert("departures".into(), ms_since(t));

@@ -34,13 +34,12 @@ use serde::{Deserialize, Serialize};
 pub struct RobustParams {
     /// Huber threshold, in units of the photo's noise level.
     pub huber_delta: f32,
-    /// Weight of the point-to-point residual beside the point-to-plane one (when
-    /// `surface_triangles` is off).
+    /// Weight of the point-to-point residual beside the point-to-plane one (the `plane`
+    /// surface).
     pub point_to_point: f32,
-    /// Residual to the piecewise-linear colour surface (the four grid triangles around the
-    /// nearest sphere colour) instead of the tangent plane plus `point_to_point`.
+    /// How a photo colour's distance to the colour surface is measured (see [`SurfaceMode`]).
     #[serde(default)]
-    pub surface_triangles: bool,
+    pub surface: SurfaceMode,
     /// Weight of the reverse (coverage) term relative to the forward term.
     pub reverse_weight: f32,
     /// Sphere normals further than this from the view direction are left out of the reverse term.
@@ -71,7 +70,7 @@ impl Default for RobustParams {
         Self {
             huber_delta: 2.0,
             point_to_point: 0.05,
-            surface_triangles: false,
+            surface: SurfaceMode::Auto,
             reverse_weight: 0.5,
             reverse_max_angle_deg: 70.0,
             max_photo_points: 3000,
@@ -146,6 +145,49 @@ pub enum DepartureMode {
     Always,
 }
 
+/// How the forward term measures a photo colour's distance to the colour surface.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SurfaceMode {
+    /// [`Surface::Triangles`] where no departure from the convex premise is modelled (the
+    /// premise holds and the exact distance is right), [`Surface::Plane`] where one is (the
+    /// plane's extent past the sampled colours also absorbs what the departure terms do not
+    /// model); the default. One decision with the terms', so that the surface changes only where
+    /// they do (a switch at any evidence at all moved m by 26 % for a photo 10 % darker).
+    #[default]
+    Auto,
+    /// Always [`Surface::Plane`].
+    Plane,
+    /// Always [`Surface::Triangles`].
+    Triangles,
+}
+
+/// The colour-surface distance one fit used.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Surface {
+    /// A soft minimum over the nearest sphere colour and its grid neighbours of the distance to
+    /// each one's tangent plane plus `point_to_point` of the distance to the colour itself. The
+    /// sampling of the sphere biases it towards rough lobes, whose colours lie denser.
+    #[default]
+    Plane,
+    /// The exact distance to the piecewise-linear surface through the sphere's colours (the
+    /// four grid triangles around the nearest colour).
+    Triangles,
+}
+
+impl SurfaceMode {
+    /// The surface used when the evidence chose the departures `terms`.
+    pub fn surface(self, terms: Terms) -> Surface {
+        match self {
+            SurfaceMode::Plane => Surface::Plane,
+            SurfaceMode::Triangles => Surface::Triangles,
+            SurfaceMode::Auto if terms.shadowing || terms.interreflection => Surface::Plane,
+            SurfaceMode::Auto => Surface::Triangles,
+        }
+    }
+}
+
 /// Noise levels beyond which a pixel's residual is evidence of a departure.
 pub const EVIDENCE_SIGMAS: f32 = 3.0;
 
@@ -179,11 +221,15 @@ pub struct ModelTerms {
     pub shadowing: TermChoice,
     /// Interreflection (colours brighter along rho_d^2 E).
     pub interreflection: TermChoice,
+    /// The colour-surface distance of the estimate's fit (`robust.surface`: by default triangles
+    /// where no departure is modelled).
+    #[serde(default)]
+    pub surface: Surface,
 }
 
 impl ModelTerms {
     /// The choice of `mode` given the (shadowing, interreflection) evidence of a fit without them.
-    pub fn from_evidence(evidence: (f32, f32), mode: DepartureMode, threshold: f32) -> Self {
+    pub fn from_evidence(evidence: (f32, f32), mode: DepartureMode, threshold: f32, surface: SurfaceMode) -> Self {
         let choose = |e: f32| TermChoice {
             used: match mode {
                 DepartureMode::Auto => e > threshold,
@@ -193,7 +239,9 @@ impl ModelTerms {
             evidence: e,
             threshold,
         };
-        Self { mode, shadowing: choose(evidence.0), interreflection: choose(evidence.1) }
+        let (shadowing, interreflection) = (choose(evidence.0), choose(evidence.1));
+        let surface = surface.surface(Terms { shadowing: shadowing.used, interreflection: interreflection.used });
+        Self { mode, shadowing, interreflection, surface }
     }
 
     /// The departures the loss forgives.
@@ -227,6 +275,7 @@ pub struct PhotoCloud {
     sigma: f32,
     top_luminance: f32,
     terms: Terms,
+    surface: Surface,
 }
 
 /// sqrt-radiance transform `T(c) = sqrt(max(c, 0) + eps)` per channel.
@@ -263,7 +312,7 @@ impl PhotoCloud {
             cell *= 1.25;
         };
         let tree = ImmutableKdTree::new_from_slice(&points);
-        Self { points, weights, tree, eps, sigma, top_luminance, terms: Terms::default() }
+        Self { points, weights, tree, eps, sigma, top_luminance, terms: Terms::default(), surface: Surface::Plane }
     }
 
     /// The same cloud with the loss forgiving `terms`.
@@ -274,6 +323,11 @@ impl PhotoCloud {
     /// The departures the loss forgives.
     pub fn terms(&self) -> Terms {
         self.terms
+    }
+
+    /// The same cloud with the loss measuring distances to `surface`.
+    pub fn set_surface(&mut self, surface: Surface) {
+        self.surface = surface;
     }
 
     /// Noise level used as the loss unit (sqrt-radiance).
@@ -489,7 +543,7 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
         let mut against_surface = |q: [f32; 3], r2s: &mut [f32]| {
             let nearest = tree.nearest_one::<SquaredEuclidean>(&q).item as usize;
             let adj = s.neighbours[nearest];
-            if params.surface_triangles {
+            if cloud.surface == Surface::Triangles {
                 let (qv, tj) = (Vec3::from(q), Vec3::from(t[nearest]));
                 for k in 0..4 {
                     let (a, b) = (Vec3::from(t[adj[k] as usize]), Vec3::from(t[adj[(k + 1) % 4] as usize]));
