@@ -3,6 +3,12 @@
 //! temporary folder, free ports. Needs Debian's `slurm-wlm` and `munge` and root (slurmd
 //! starts job steps as their user). Every daemon started is stopped when the value is dropped,
 //! also when a test fails.
+//!
+//! Besides the jobs' partition it has a higher `PriorityTier` partition on the same node whose
+//! jobs preempt them (`preempt/partition_prio`, `PreemptMode=REQUEUE`), records every job end
+//! with its state (`jobcomp/filetxt`: `TIMEOUT`, `PREEMPTED`, `NODE_FAIL`, ... even for a
+//! requeued job, which squeue shows as pending again), and can lose its node the way a power
+//! cut does ([`LocalCluster::kill_node`]).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -23,6 +29,26 @@ pub struct LocalCluster {
     pub node: String,
     /// The partition jobs go to.
     pub partition: String,
+    /// A partition on the same node with a higher `PriorityTier`: its jobs preempt (requeue)
+    /// those of [`Self::partition`].
+    pub urgent: String,
+}
+
+/// What the generated `slurm.conf` sets that a test may want other than the default.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Settings {
+    /// CPUs of the node.
+    pub cpus: usize,
+    /// `SlurmdTimeout` in seconds: how long the node may not answer slurmctld's pings (sent
+    /// every third of it) before it is set DOWN and its jobs end `NODE_FAIL` (and are requeued).
+    pub slurmd_timeout_s: u32,
+}
+
+impl Settings {
+    /// `cpus` CPUs, `SlurmdTimeout=30` (a loaded machine never misses pings that long).
+    pub fn cpus(cpus: usize) -> Self {
+        Self { cpus, slurmd_timeout_s: 30 }
+    }
 }
 
 /// Why no cluster can be started here, or `None` when one can.
@@ -59,6 +85,12 @@ impl LocalCluster {
     /// Starts munged, slurmctld and slurmd with `cpus` CPUs on one node under `dir` (a path
     /// short enough for a socket name), and waits until the node is idle.
     pub fn start(dir: &Path, cpus: usize) -> Result<Self> {
+        Self::start_with(dir, Settings::cpus(cpus))
+    }
+
+    /// [`Self::start`] with `settings`.
+    pub fn start_with(dir: &Path, settings: Settings) -> Result<Self> {
+        let Settings { cpus, slurmd_timeout_s } = settings;
         let _ = std::fs::remove_dir_all(dir);
         for sub in ["state", "spool"] {
             std::fs::create_dir_all(dir.join(sub)).map_err(|e| Error::io(dir, "creating the cluster folder", e))?;
@@ -81,16 +113,19 @@ impl LocalCluster {
              SlurmctldPort={ctld_port}\nSlurmdPort={d_port}\nAuthType=auth/munge\nCredType=cred/munge\nAuthInfo=socket={sock}\n\
              StateSaveLocation={d}/state\nSlurmdSpoolDir={d}/spool\nSlurmctldPidFile={d}/slurmctld.pid\nSlurmdPidFile={d}/slurmd.pid\n\
              SlurmctldLogFile={d}/slurmctld.log\nSlurmdLogFile={d}/slurmd.log\nProctrackType=proctrack/linuxproc\nTaskPlugin=task/none\n\
-             SelectType=select/cons_tres\nSelectTypeParameters=CR_CPU\nSchedulerType=sched/backfill\nJobCompType=jobcomp/none\n\
+             SelectType=select/cons_tres\nSelectTypeParameters=CR_CPU\nSchedulerType=sched/backfill\n\
+             JobCompType=jobcomp/filetxt\nJobCompLoc={d}/jobcomp.log\n\
              AccountingStorageType=accounting_storage/none\nJobAcctGatherType=jobacct_gather/none\nMpiDefault=none\n\
-             ReturnToService=2\nMinJobAge=60\nSlurmdTimeout=30\nKillWait=5\nJobRequeue=1\n\
+             ReturnToService=2\nMinJobAge=60\nSlurmdTimeout={slurmd_timeout_s}\nKillWait=5\nJobRequeue=1\n\
+             PreemptType=preempt/partition_prio\nPreemptMode=REQUEUE\n\
              NodeName={node} NodeAddr=127.0.0.1 CPUs={cpus} State=UNKNOWN\n\
-             PartitionName=swatch Nodes={node} Default=YES MaxTime=INFINITE State=UP\n",
+             PartitionName=swatch Nodes={node} Default=YES MaxTime=INFINITE State=UP PriorityTier=1\n\
+             PartitionName=urgent Nodes={node} MaxTime=INFINITE State=UP PriorityTier=2\n",
             sock = sock.display()
         );
         let conf_path = dir.join("slurm.conf");
         std::fs::write(&conf_path, conf).map_err(|e| Error::io(&conf_path, "writing slurm.conf", e))?;
-        let cluster = Self { dir: dir.to_path_buf(), conf: conf_path.clone(), node: node.clone(), partition: "swatch".into() };
+        let cluster = Self { dir: dir.to_path_buf(), conf: conf_path.clone(), node: node.clone(), partition: "swatch".into(), urgent: "urgent".into() };
         // From here on Drop stops whatever was started.
         run(
             Command::new(MUNGED)
@@ -103,22 +138,90 @@ impl LocalCluster {
             "starting munged",
         )?;
         run(Command::new(SLURMCTLD).arg("-f").arg(&conf_path).arg("-i"), "starting slurmctld")?;
-        run(Command::new(SLURMD).arg("-f").arg(&conf_path).arg("-N").arg(&node), "starting slurmd")?;
+        cluster.start_slurmd()?;
+        cluster.wait_for_node(&["idle"], Duration::from_secs(60))?;
+        Ok(cluster)
+    }
+
+    /// Starts the node's slurmd (at the start, and again after [`Self::kill_node`]).
+    pub fn start_slurmd(&self) -> Result<()> {
+        run(Command::new(SLURMD).arg("-f").arg(&self.conf).arg("-N").arg(&self.node), "starting slurmd")
+    }
+
+    /// The node's state as sinfo prints it (`idle`, `mixed`, `allocated`, `down*`, ...; one
+    /// line a partition, the same state in each).
+    pub fn node_state(&self) -> String {
+        let out = self.client("sinfo", &["-h", "-N", "-p", &self.partition, "-o", "%T"]).unwrap_or_default();
+        out.lines().next().unwrap_or("").trim().to_string()
+    }
+
+    /// Waits (asking sinfo once a second) until the node's state is one of `states`.
+    pub fn wait_for_node(&self, states: &[&str], timeout: Duration) -> Result<String> {
         let t = Instant::now();
         loop {
-            let out = Command::new("sinfo").env("SLURM_CONF", &conf_path).args(["-h", "-N", "-o", "%T"]).output();
-            if out.as_ref().is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "idle") {
-                return Ok(cluster);
+            let state = self.node_state();
+            if states.contains(&state.as_str()) {
+                return Ok(state);
             }
-            if t.elapsed() > Duration::from_secs(60) {
+            if t.elapsed() > timeout {
                 return Err(Error::Usage(format!(
-                    "the local Slurm node did not become idle in 60 s (sinfo: {:?}); logs in {}",
-                    out.map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string()),
-                    d
+                    "the local Slurm node was not {} within {} s (sinfo: {state:?}); logs in {}",
+                    states.join(" or "),
+                    timeout.as_secs(),
+                    self.dir.display()
                 )));
             }
-            std::thread::sleep(Duration::from_millis(200));
+            std::thread::sleep(Duration::from_millis(if t.elapsed() < Duration::from_secs(2) { 200 } else { 1000 }));
         }
+    }
+
+    /// The states Slurm recorded at the ends of array task `job_task` (`JOB_TASK`) or of plain
+    /// job `job_task`, oldest first (`jobcomp.log`: one line a run, a requeued run included).
+    pub fn ended_states(&self, job_task: &str) -> Vec<String> {
+        let text = std::fs::read_to_string(self.dir.join("jobcomp.log")).unwrap_or_default();
+        text.lines()
+            .filter_map(|line| {
+                let field = |k: &str| line.split_whitespace().find_map(|f| f.strip_prefix(k).and_then(|v| v.strip_prefix('=')));
+                let id = match (field("ArrayJobId"), field("ArrayTaskId")) {
+                    (Some(j), Some(t)) => format!("{j}_{t}"),
+                    _ => field("JobId")?.to_string(),
+                };
+                (id == job_task).then(|| field("JobState").unwrap_or("").to_string())
+            })
+            .collect()
+    }
+
+    /// Loses the node as a power cut would: SIGKILL to slurmd, then to the slurmstepd of every
+    /// job step of this cluster and to the steps' processes (found by their `SLURM_CONF`), so
+    /// nobody tells slurmctld anything; returns the processes killed besides slurmd. Start it
+    /// again with [`Self::start_slurmd`].
+    pub fn kill_node(&self) -> Result<Vec<u32>> {
+        let slurmd = pid_in(&self.dir.join("slurmd.pid")).ok_or_else(|| Error::Usage(format!("no slurmd.pid in {}", self.dir.display())))?;
+        let conf = format!("SLURM_CONF={}", self.conf.display());
+        let mut steps = Vec::new();
+        let mut stepds = Vec::new();
+        for e in std::fs::read_dir("/proc").map_err(|e| Error::io("/proc", "listing processes", e))?.flatten() {
+            let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else { continue };
+            let environ = std::fs::read(format!("/proc/{pid}/environ")).unwrap_or_default();
+            if !environ.split(|&b| b == 0).any(|v| v == conf.as_bytes()) || environ.split(|&b| b == 0).all(|v| !v.starts_with(b"SLURM_JOB_ID=")) {
+                continue;
+            }
+            steps.push(pid);
+            let parent = std::fs::read_to_string(format!("/proc/{pid}/stat"))
+                .ok()
+                .and_then(|s| s.rsplit_once(')').and_then(|(_, rest)| rest.split_whitespace().nth(1).and_then(|p| p.parse::<u32>().ok())));
+            if let Some(ppid) = parent {
+                if std::fs::read_to_string(format!("/proc/{ppid}/comm")).is_ok_and(|c| c.trim() == "slurmstepd") && !stepds.contains(&ppid) {
+                    stepds.push(ppid);
+                }
+            }
+        }
+        let kill = |pid: u32| run(Command::new("kill").arg("-KILL").arg(pid.to_string()), "kill -KILL");
+        kill(slurmd)?;
+        for &pid in stepds.iter().chain(&steps) {
+            let _ = kill(pid); // a step may have ended meanwhile
+        }
+        Ok(stepds.into_iter().chain(steps).collect())
     }
 
     /// The `slurm.conf` clients must be given (`SLURM_CONF`).
@@ -161,7 +264,9 @@ fn pid_in(path: &Path) -> Option<u32> {
 impl Drop for LocalCluster {
     fn drop(&mut self) {
         // Jobs first (their steps outlive slurmd), then slurmd, the controller, munge.
-        let _ = self.command("scancel").args(["--quiet", "--partition", &self.partition]).status();
+        for p in [&self.partition, &self.urgent] {
+            let _ = self.command("scancel").args(["--quiet", "--partition", p]).status();
+        }
         let t = Instant::now();
         while t.elapsed() < Duration::from_secs(10)
             && self.client("squeue", &["-h", "-o", "%i"]).is_ok_and(|s| !s.trim().is_empty())

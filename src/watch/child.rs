@@ -33,6 +33,11 @@ pub const JOB_SUBCOMMAND: &str = "job";
 /// panic, abort (SIGABRT), segfault (SIGSEGV), hang, or allocate [`FAULT_ALLOC_BYTES`].
 pub const FAULT_ENV: [&str; 5] = ["SWATCH_FAULT_PANIC", "SWATCH_FAULT_ABORT", "SWATCH_FAULT_SEGV", "SWATCH_FAULT_HANG", "SWATCH_FAULT_ALLOC"];
 
+/// A folder (fault injection, like [`FAULT_ENV`]): the job of a capture whose name is a file
+/// in it creates its staging folder and waits while that file exists, so a test can stop,
+/// preempt or kill a job at a moment of its choosing, with a staging folder in place.
+pub const FAULT_HOLD_ENV: &str = "SWATCH_FAULT_HOLD";
+
 /// What `SWATCH_FAULT_ALLOC` asks for at once (8 GiB, reserved, not touched): refused under a
 /// smaller `job_memory_mb`, granted by an overcommitting kernel without one.
 pub const FAULT_ALLOC_BYTES: usize = 8 << 30;
@@ -117,6 +122,7 @@ pub fn settings(speed: Speed, response: Option<PathBuf>) -> ProcessSettings {
 pub fn work(dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) -> JobReport {
     let result = catch_unwind(AssertUnwindSafe(|| {
         inject_fault(name);
+        hold_while_asked(name, dest);
         process::process_capture(dir, dest, settings)
     }));
     match result {
@@ -179,6 +185,27 @@ fn inject_fault(name: &str) {
 
 #[cfg(not(feature = "fault-injection"))]
 fn inject_fault(_name: &str) {}
+
+/// [`FAULT_HOLD_ENV`]: with its staging folder in place, waits while `$SWATCH_FAULT_HOLD/<name>`
+/// exists; the folder is removed when released (the package is written afresh).
+#[cfg(feature = "fault-injection")]
+fn hold_while_asked(name: &str, dest: &Path) {
+    let Some(dir) = std::env::var_os(FAULT_HOLD_ENV) else { return };
+    let flag = Path::new(&dir).join(name);
+    if !flag.exists() {
+        return;
+    }
+    let stage = crate::package::staging_dir(dest);
+    let _ = std::fs::create_dir_all(&stage).and_then(|()| std::fs::write(stage.join("partial"), b"held by SWATCH_FAULT_HOLD\n"));
+    eprintln!("fault injected by {FAULT_HOLD_ENV}: holding while {} exists", flag.display());
+    while flag.exists() {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let _ = std::fs::remove_dir_all(&stage);
+}
+
+#[cfg(not(feature = "fault-injection"))]
+fn hold_while_asked(_name: &str, _dest: &Path) {}
 
 /// The arguments of `swatch job` (what [`ChildRunner::command`] passes).
 #[derive(Debug, Clone, clap::Args)]
