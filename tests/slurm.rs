@@ -423,50 +423,78 @@ fn a_task_killed_at_its_time_limit_is_redone_once_and_one_always_over_it_is_give
 }
 
 #[test]
-fn a_preempted_task_is_requeued_and_redone_once() {
+fn preempted_tasks_are_requeued_or_resubmitted_and_redone_once() {
     if let Some(why) = cluster::unavailable() {
         eprintln!("skipped: {why}");
         return;
     }
     let t0 = Instant::now();
     let root = scratch("slurm_preempt");
-    // One CPU: the urgent job needs the swatch task's.
-    let cl = LocalCluster::start(&cluster_dir("preempt"), 1).expect("local Slurm");
+    // Two CPUs, one swatch task on each; the urgent job needs both.
+    let cl = LocalCluster::start(&cluster_dir("preempt"), 2).expect("local Slurm");
+    // `victim` runs in the requeueing partition, `scavenged` (dropped after the first submit)
+    // in the one whose preempted jobs are cancelled.
     let st = FaultStation::new(&root, &["victim"]);
-    let before = tree(&st.inbox);
     st.hold("victim");
+    st.hold("scavenged");
     let (job, _) = st.submit(&cl, &["--", "--time=00:10:00"]);
     let task = st.task_of(&job, "victim");
-    wait_every("the task to hold with its staging folder", &cl, Duration::from_secs(120), Duration::from_millis(100), || st.staging("victim").len() == 1);
+    put_capture(&st.inbox.join("scavenged"));
+    std::thread::sleep(Duration::from_millis(300));
+    let before = tree(&st.inbox);
+    let (job_s, stderr) = st.submit(&cl, &["--partition", &cl.scavenger, "--", "--time=00:10:00"]);
+    assert!(stderr.contains("submitted 1 capture versions"), "only the new capture: {stderr}");
+    let scavenged = st.task_of(&job_s, "scavenged");
+    wait_every("both tasks to hold with their staging folders", &cl, Duration::from_secs(120), Duration::from_millis(100), || {
+        st.staging("victim").len() == 1 && st.staging("scavenged").len() == 1
+    });
     // A job of the higher-tier partition, running until the test lets it end.
     let gate = root.join("urgent-runs");
     fs::write(&gate, "").unwrap();
     let wrap = format!("while [ -e '{}' ]; do sleep 0.2; done", gate.display());
-    let urgent = cl.client("sbatch", &["--parsable", &format!("--partition={}", cl.urgent), "--output=/dev/null", "--wrap", &wrap]).unwrap().trim().split(';').next().unwrap().to_string();
-    wait_every("the swatch task to be preempted", &cl, Duration::from_secs(120), Duration::from_millis(200), || cl.ended_states(&task) == ["PREEMPTED"]);
+    let urgent = cl
+        .client("sbatch", &["--parsable", &format!("--partition={}", cl.urgent), "--cpus-per-task=2", "--output=/dev/null", "--wrap", &wrap])
+        .unwrap()
+        .trim()
+        .split(';')
+        .next()
+        .unwrap()
+        .to_string();
+    wait_every("the swatch tasks to be preempted", &cl, Duration::from_secs(120), Duration::from_millis(200), || {
+        cl.ended_states(&task) == ["PREEMPTED"] && cl.ended_states(&scavenged) == ["PREEMPTED"]
+    });
     wait_every("the urgent job to run", &cl, Duration::from_secs(120), Duration::from_secs(1), || cl.client("squeue", &["-h", "-j", &urgent, "-o", "%T"]).is_ok_and(|s| s.trim() == "RUNNING"));
     eprintln!("slurm preemption test: preempted and the urgent job running at {:.1} s", t0.elapsed().as_secs_f64());
-    // The urgent job has the node's only CPU: the preempted run has ended, its staging gone.
-    assert!(st.log(&task).contains("stopped by a signal"), "the task saw SIGTERM:\n{}", st.log(&task));
-    assert!(st.staging("victim").is_empty() && !st.outbox.join("victim").exists(), "no staging, no package after preemption");
+    // The urgent job has both CPUs: the preempted runs have ended, their staging gone.
+    for (n, t) in [("victim", &task), ("scavenged", &scavenged)] {
+        assert!(st.log(t).contains("stopped by a signal"), "{n}: the task saw SIGTERM:\n{}", st.log(t));
+        assert!(st.staging(n).is_empty() && !st.outbox.join(n).exists(), "{n}: no staging, no package after preemption");
+    }
     let state = cl.client("squeue", &["-h", "-j", &task, "-o", "%T"]).unwrap();
-    assert_eq!(state.trim(), "PENDING", "requeued, not ended");
-    // Requeued is queued: a submit meanwhile sends no second task for the capture.
-    let (none, stderr) = st.submit(&cl, &["--", "--time=00:10:00"]);
-    assert!(none.is_empty() && stderr.contains("submitted 0 capture versions") && stderr.contains("1 queued or running"), "{stderr}");
-    // The requeued task runs again once the urgent job ends, and this time is not held.
+    assert_eq!(state.trim(), "PENDING", "victim requeued, not ended");
+    // A submit now sends the cancelled capture again, not the requeued one (queued).
     st.release("victim");
+    st.release("scavenged");
+    let (job_r, stderr) = st.submit(&cl, &["--", "--time=00:10:00"]);
+    assert!(stderr.contains("submitted 1 capture versions") && stderr.contains("1 queued or running"), "{stderr}");
+    let resubmitted = st.task_of(&job_r, "scavenged");
+    // Both run once the urgent job ends, and this time are not held.
     release_begin_time(&cl, &task);
     fs::remove_file(&gate).unwrap();
-    wait_every("the requeued task to be done", &cl, Duration::from_secs(180), Duration::from_millis(200), || !st.lines("victim", "done").is_empty());
+    wait_every("both to be done", &cl, Duration::from_secs(180), Duration::from_millis(200), || {
+        !st.lines("victim", "done").is_empty() && !st.lines("scavenged", "done").is_empty()
+    });
     let log = st.log(&task);
     assert!(log.contains("restarts=0") && log.contains("restarts=1"), "one log, both runs (SLURM_RESTART_COUNT):\n{log}");
     let claimed = st.lines("victim", "claimed");
-    assert!(claimed.len() == 2 && claimed.iter().all(|e| e["slurm"] == task.as_str()), "claimed by the task's two runs: {claimed:?}");
-    wait_every("the task to end", &cl, Duration::from_secs(60), Duration::from_secs(1), || off_the_node(&cl, &task));
+    assert!(claimed.len() == 2 && claimed.iter().all(|e| e["slurm"] == task.as_str()), "victim claimed by the task's two runs: {claimed:?}");
+    let claimed: Vec<String> = st.lines("scavenged", "claimed").iter().map(|e| e["slurm"].as_str().unwrap_or("").to_string()).collect();
+    assert_eq!(claimed, [scavenged.clone(), resubmitted.clone()], "scavenged claimed by the cancelled task, then taken over by the new one");
+    wait_every("the tasks to end", &cl, Duration::from_secs(60), Duration::from_secs(1), || off_the_node(&cl, &task) && off_the_node(&cl, &resubmitted));
     assert_eq!(cl.ended_states(&task), ["PREEMPTED", "COMPLETED"]);
+    assert_eq!((cl.ended_states(&scavenged), cl.ended_states(&resubmitted)), (vec!["PREEMPTED".to_string()], vec!["COMPLETED".to_string()]));
     assert!(st.claims().is_empty(), "no claim left: {:?}", st.claims());
-    st.assert_each_done_once(&["victim"], &before);
+    st.assert_each_done_once(&["victim", "scavenged"], &before);
     eprintln!("slurm preemption test: {:.1} s", t0.elapsed().as_secs_f64());
 }
 

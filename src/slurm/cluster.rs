@@ -5,7 +5,8 @@
 //! also when a test fails.
 //!
 //! Besides the jobs' partition it has a higher `PriorityTier` partition on the same node whose
-//! jobs preempt them (`preempt/partition_prio`, `PreemptMode=REQUEUE`), records every job end
+//! jobs preempt them (`preempt/partition_prio`, `PreemptMode=REQUEUE`; `CANCEL` in a third,
+//! scavenger partition of the jobs' tier), records every job end
 //! with its state (`jobcomp/filetxt`: `TIMEOUT`, `PREEMPTED`, `NODE_FAIL`, ... even for a
 //! requeued job, which squeue shows as pending again), and can lose its node the way a power
 //! cut does ([`LocalCluster::kill_node`]).
@@ -29,9 +30,12 @@ pub struct LocalCluster {
     pub node: String,
     /// The partition jobs go to.
     pub partition: String,
-    /// A partition on the same node with a higher `PriorityTier`: its jobs preempt (requeue)
-    /// those of [`Self::partition`].
+    /// A partition on the same node with a higher `PriorityTier`: its jobs preempt those of
+    /// [`Self::partition`] (requeued) and [`Self::scavenger`] (cancelled).
     pub urgent: String,
+    /// A partition of [`Self::partition`]'s tier whose jobs are cancelled when preempted
+    /// (`PreemptMode=CANCEL`), not requeued.
+    pub scavenger: String,
 }
 
 /// What the generated `slurm.conf` sets that a test may want other than the default.
@@ -120,12 +124,13 @@ impl LocalCluster {
              PreemptType=preempt/partition_prio\nPreemptMode=REQUEUE\n\
              NodeName={node} NodeAddr=127.0.0.1 CPUs={cpus} State=UNKNOWN\n\
              PartitionName=swatch Nodes={node} Default=YES MaxTime=INFINITE State=UP PriorityTier=1\n\
+             PartitionName=scavenger Nodes={node} MaxTime=INFINITE State=UP PriorityTier=1 PreemptMode=CANCEL\n\
              PartitionName=urgent Nodes={node} MaxTime=INFINITE State=UP PriorityTier=2\n",
             sock = sock.display()
         );
         let conf_path = dir.join("slurm.conf");
         std::fs::write(&conf_path, conf).map_err(|e| Error::io(&conf_path, "writing slurm.conf", e))?;
-        let cluster = Self { dir: dir.to_path_buf(), conf: conf_path.clone(), node: node.clone(), partition: "swatch".into(), urgent: "urgent".into() };
+        let cluster = Self { dir: dir.to_path_buf(), conf: conf_path.clone(), node: node.clone(), partition: "swatch".into(), urgent: "urgent".into(), scavenger: "scavenger".into() };
         // From here on Drop stops whatever was started.
         run(
             Command::new(MUNGED)
@@ -264,7 +269,7 @@ fn pid_in(path: &Path) -> Option<u32> {
 impl Drop for LocalCluster {
     fn drop(&mut self) {
         // Jobs first (their steps outlive slurmd), then slurmd, the controller, munge.
-        for p in [&self.partition, &self.urgent] {
+        for p in [&self.partition, &self.scavenger, &self.urgent] {
             let _ = self.command("scancel").args(["--quiet", "--partition", p]).status();
         }
         let t = Instant::now();
