@@ -266,7 +266,7 @@ fn submit_and_task_refuse_bad_input_with_a_message_naming_it() {
     assert!(o.status.code() == Some(2) && err.contains("batch-bad.json") && err.contains("not a batch manifest"), "{err}");
 }
 
-/// One capture (the sample) in an inbox, a station.toml, and a folder of hold files
+/// Captures (copies of the sample) in an inbox, a station.toml, and a folder of hold files
 /// ([`FAULT_HOLD_ENV`]) for the fault tests.
 struct FaultStation {
     inbox: PathBuf,

@@ -6,8 +6,8 @@
 //!
 //! Besides the jobs' partition it has a higher `PriorityTier` partition on the same node whose
 //! jobs preempt them (`preempt/partition_prio`, `PreemptMode=REQUEUE`; `CANCEL` in a third,
-//! scavenger partition of the jobs' tier), records every job end
-//! with its state (`jobcomp/filetxt`: `TIMEOUT`, `PREEMPTED`, `NODE_FAIL`, ... even for a
+//! scavenger partition of the jobs' tier), records every job end with its state
+//! (`jobcomp/filetxt`: `TIMEOUT`, `PREEMPTED`, `NODE_FAIL`, ... even for a
 //! requeued job, which squeue shows as pending again), and can lose its node the way a power
 //! cut does ([`LocalCluster::kill_node`]).
 
@@ -49,7 +49,8 @@ pub struct Settings {
 }
 
 impl Settings {
-    /// `cpus` CPUs, `SlurmdTimeout=30` (a loaded machine never misses pings that long).
+    /// `cpus` CPUs, `SlurmdTimeout=30` (the default of the tests and the benchmark: slurmd on
+    /// a loaded machine never goes that long without answering a ping).
     pub fn cpus(cpus: usize) -> Self {
         Self { cpus, slurmd_timeout_s: 30 }
     }
@@ -160,7 +161,8 @@ impl LocalCluster {
         out.lines().next().unwrap_or("").trim().to_string()
     }
 
-    /// Waits (asking sinfo once a second) until the node's state is one of `states`.
+    /// Waits until the node's state is one of `states` (asking sinfo every 200 ms for two
+    /// seconds, then once a second).
     pub fn wait_for_node(&self, states: &[&str], timeout: Duration) -> Result<String> {
         let t = Instant::now();
         loop {
@@ -183,17 +185,7 @@ impl LocalCluster {
     /// The states Slurm recorded at the ends of array task `job_task` (`JOB_TASK`) or of plain
     /// job `job_task`, oldest first (`jobcomp.log`: one line a run, a requeued run included).
     pub fn ended_states(&self, job_task: &str) -> Vec<String> {
-        let text = std::fs::read_to_string(self.dir.join("jobcomp.log")).unwrap_or_default();
-        text.lines()
-            .filter_map(|line| {
-                let field = |k: &str| line.split_whitespace().find_map(|f| f.strip_prefix(k).and_then(|v| v.strip_prefix('=')));
-                let id = match (field("ArrayJobId"), field("ArrayTaskId")) {
-                    (Some(j), Some(t)) => format!("{j}_{t}"),
-                    _ => field("JobId")?.to_string(),
-                };
-                (id == job_task).then(|| field("JobState").unwrap_or("").to_string())
-            })
-            .collect()
+        ended_states_in(&std::fs::read_to_string(self.dir.join("jobcomp.log")).unwrap_or_default(), job_task)
     }
 
     /// Loses the node as a power cut would: SIGKILL to slurmd, then to the slurmstepd of every
@@ -262,6 +254,21 @@ impl LocalCluster {
     }
 }
 
+/// The `JobState`s of `job_task` (`JOB_TASK` of an array task, or a plain job id) in the lines
+/// of a `jobcomp/filetxt` log (`JobId=N ... JobState=S ... [ArrayJobId=J ArrayTaskId=T] ...`).
+fn ended_states_in(log: &str, job_task: &str) -> Vec<String> {
+    log.lines()
+        .filter_map(|line| {
+            let field = |k: &str| line.split_whitespace().find_map(|f| f.strip_prefix(k).and_then(|v| v.strip_prefix('=')));
+            let id = match (field("ArrayJobId"), field("ArrayTaskId")) {
+                (Some(j), Some(t)) => format!("{j}_{t}"),
+                _ => field("JobId")?.to_string(),
+            };
+            (id == job_task).then(|| field("JobState").unwrap_or("").to_string())
+        })
+        .collect()
+}
+
 fn pid_in(path: &Path) -> Option<u32> {
     std::fs::read_to_string(path).ok()?.trim().parse().ok()
 }
@@ -293,5 +300,25 @@ impl Drop for LocalCluster {
             }
         }
         let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn job_ends_are_read_per_array_task_and_per_job() {
+        // Lines as jobcomp/filetxt of 22.05 writes them (shortened): array task 1_0 is job 2,
+        // 1_1 job 1 (the array's own record goes to its last task).
+        let log = "JobId=2 UserId=root(0) GroupId=root(0) Name=swatch JobState=PREEMPTED Partition=swatch TimeLimit=10 ArrayJobId=1 ArrayTaskId=0 DerivedExitCode=0:0 ExitCode=0:0\n\
+                   JobId=3 UserId=root(0) GroupId=root(0) Name=wrap JobState=COMPLETED Partition=urgent TimeLimit=UNLIMITED DerivedExitCode=0:0 ExitCode=0:0\n\
+                   JobId=1 UserId=root(0) GroupId=root(0) Name=swatch JobState=TIMEOUT Partition=swatch TimeLimit=1 ArrayJobId=1 ArrayTaskId=1 DerivedExitCode=0:0 ExitCode=0:0\n\
+                   JobId=2 UserId=root(0) GroupId=root(0) Name=swatch JobState=COMPLETED Partition=swatch TimeLimit=10 ArrayJobId=1 ArrayTaskId=0 DerivedExitCode=0:0 ExitCode=0:0\n";
+        assert_eq!(ended_states_in(log, "1_0"), ["PREEMPTED", "COMPLETED"]);
+        assert_eq!(ended_states_in(log, "1_1"), ["TIMEOUT"]);
+        assert_eq!(ended_states_in(log, "3"), ["COMPLETED"]);
+        // An array task's raw job id is not its name; unknown ids have no ends.
+        assert!(ended_states_in(log, "2").is_empty() && ended_states_in(log, "1").is_empty() && ended_states_in(log, "9_0").is_empty());
     }
 }
