@@ -365,9 +365,11 @@ fn noise_redraws_agree_on_roughness() {
     assert!(hi / lo - 1.0 < 0.05, "m spreads from {lo} to {hi} over five noise draws: {ms:?}");
 }
 
-/// The estimate converges as the analysis sphere and the photo sample grow: the finest two
-/// settings agree on m within 10 % (measured 7 %: 0.0665, 0.0618, 0.0553, 0.0592 for the
-/// truth 0.05 at 32, 44, 64 and 88 px) and the finest is within 20 % of the truth.
+/// The estimate converges as the analysis sphere and the photo sample grow: from the default's
+/// 44 px on, m agrees within 5 % (the figure) and the finest is within 10 % of the
+/// truth. Measured: 0.0144, 0.0500, 0.0480, 0.0491 for the truth 0.05 at 32, 44, 64 and 88 px
+/// (the exact surface distance; with the tangent plane 0.0665, 0.0618, 0.0553, 0.0592). 32 px,
+/// the fast preset's sphere, is left out: it does not resolve this lobe.
 #[test]
 fn estimate_converges_with_sphere_and_photo_resolution() {
     let (integ, photo, mask, truth) = invariance_scene();
@@ -381,9 +383,10 @@ fn estimate_converges_with_sphere_and_photo_resolution() {
         ms.push(e.brdf.roughness);
     }
     let last = ms[ms.len() - 1];
-    let prev = ms[ms.len() - 2];
-    assert!((last / prev - 1.0).abs() < 0.10, "finest two disagree: {ms:?}");
-    assert!((last / truth.roughness - 1.0).abs() < 0.2, "converged m {last} far from the truth {}", truth.roughness);
+    let converged = &ms[1..];
+    let (lo, hi) = converged.iter().fold((f32::INFINITY, 0.0f32), |(lo, hi), &m| (lo.min(m), hi.max(m)));
+    assert!(hi / lo - 1.0 < 0.05, "44 px and finer disagree: {ms:?}");
+    assert!((last / truth.roughness - 1.0).abs() < 0.1, "converged m {last} far from the truth {}", truth.roughness);
 }
 
 /// Under uniform grey surroundings a glossy ellipsoid shows no highlight to measure m by: the
