@@ -8,8 +8,8 @@ use crate::estimate::{self, EstimatorSettings, Frontal, Method, Speed};
 use crate::hdr::{self, align::AlignSettings, MergeMode, MergeSettings, Response};
 use crate::export::{self, ExportedMaterial};
 use crate::io;
-use crate::material::Material;
-use crate::package::{self, MaterialJson, WhiteBalance};
+use crate::material::{Material, MaterialRecord, WhiteBalance};
+use crate::package;
 use crate::probe::{load_probe, ProbeLayout};
 use crate::process::{self, ProcessSettings};
 use crate::render::shapes::{render_shape, Shape};
@@ -336,11 +336,10 @@ fn run_estimate(a: EstimateArgs) -> Result<()> {
     let size = package::preview_size(&mask, package::PREVIEW_MAX_PX);
     let (sphere, sphere_mask) = render_shape(&integrator, &est.brdf, &Shape::Sphere { radius: 1.0 }, size);
     est.timings_ms.insert("preview".into(), t.elapsed().as_secs_f64() * 1e3);
-    let wb = WhiteBalance { source: "none", gains: [1.0; 3] };
     let material = Material::from_estimate(&est);
     let mut exports = ExportedMaterial::new(&material);
     exports.measure_on_sphere(&probe, &sphere, &sphere_mask);
-    let mut json = MaterialJson::from_material(&inputs.name, &material, &est, &settings, wb, &probe_warnings);
+    let mut json = MaterialRecord::from_material(&inputs.name, &material, &est, &settings, WhiteBalance::none(), &probe_warnings)?;
     json.exports = Some(exports.clone());
     package::write_package(&out, |dir| {
         package::write_json(dir, "material.json", &json)?;

@@ -1,170 +1,60 @@
 //! The material package (specs/capture-format.md): `material.json` (schema
-//! "swatch.material/1"), `sphere.exr` and `preview.png`, written into a staging folder that is
-//! renamed into place only when complete, so a package appears whole or not at all.
+//! "swatch.material/1", [`crate::material::MaterialRecord`]), `sphere.exr` and `preview.png`,
+//! written into a staging folder that is renamed into place only when complete, so a package
+//! appears whole or not at all; or, for a capture that could not be processed, `error.json`
+//! ([`ErrorRecord`]) alone.
 
 use crate::error::{Error, Result};
-use crate::estimate::{Estimate, EstimatorSettings};
-use crate::export::ExportedMaterial;
-use crate::material::{BrdfRecord, Material};
 use crate::image::{luminance, Mask, RgbImage};
 use crate::io;
-use serde::Serialize;
-use std::collections::BTreeMap;
+use crate::material::Software;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Schema identifier of material.json.
-pub const SCHEMA: &str = "swatch.material/1";
+/// Schema identifier of error.json.
+pub const ERROR_SCHEMA: &str = "swatch.error/1";
 
-/// material.json, field for field as in capture-format.md, plus swatch's additions.
-#[derive(Debug, Serialize)]
-pub struct MaterialJson<'a> {
-    /// Always [`SCHEMA`].
-    pub schema: &'static str,
+/// error.json (schema "swatch.error/1"): why a capture could not be processed, in words a
+/// photographer can act on. Keys are written in alphabetical order, as since its first version.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ErrorRecord {
     /// Capture name.
     pub capture: String,
-    /// The estimate (capture-format.md's `brdf` block).
-    pub brdf: BrdfRecord,
-    /// White balance applied before estimation.
-    pub white_balance: WhiteBalance,
-    /// Loss curve, warnings and the estimator's state.
-    pub diagnostics: Diagnostics<'a>,
-    /// 90 % intervals of the brdf's parameters (absent for the paper method).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub uncertainty: Option<crate::estimate::uncertainty::Uncertainty>,
-    /// Shadowing and interreflection: whether the fit forgave them, the evidence and the
-    /// threshold (absent for the paper method).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub model_terms: Option<crate::estimate::robust::ModelTerms>,
-    /// Milliseconds per stage.
-    pub timings_ms: BTreeMap<String, f64>,
-    /// Every setting the estimator ran with (the paper's open choices included).
-    pub estimator: &'a EstimatorSettings,
-    /// `swatch process`'s additions (absent for `swatch estimate`).
-    #[serde(flatten)]
-    pub process: Option<ProcessRecord<'a>>,
-    /// The glTF / USD / MaterialX exports: the BRDF they carry, its GGX fit, ior and maps.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub exports: Option<ExportedMaterial>,
+    /// The file the message is about, when there is one.
+    pub file: Option<String>,
+    /// What went wrong, naming the file and what to do.
+    pub message: String,
+    /// Always [`ERROR_SCHEMA`].
+    pub schema: String,
     /// Which program wrote this.
     pub software: Software,
+    /// Stage that failed (`read`, `merge`, `chart`, `denoise`, `probe`, `estimate`,
+    /// `mesostructure`, `write`; the station adds `internal`, `crashed`, `timeout`).
+    pub stage: String,
 }
 
-/// What `swatch process` adds to material.json: the chart, where the images came from, the
-/// estimator's own step times and the mesostructure block.
-#[derive(Debug, Serialize)]
-pub struct ProcessRecord<'a> {
-    /// The chart as read (null when none was accepted).
-    pub chart: Option<&'a crate::chart::ChartReading>,
-    /// Every chart candidate, accepted or not.
-    pub chart_candidates: &'a [crate::chart::Candidate],
-    /// The inputs and the images the estimate used.
-    pub inputs: InputsRecord,
-    /// Milliseconds per estimator step.
-    pub estimate_steps_ms: BTreeMap<String, f64>,
-    /// What was synthesised and how well, or why not (mesostructure section of the README).
-    pub mesostructure: serde_json::Value,
-}
+/// File name of the error record in a failed capture's outbox folder.
+pub const ERROR_FILE: &str = "error.json";
 
-/// `inputs` of material.json.
-#[derive(Clone, Debug, Serialize)]
-pub struct InputsRecord {
-    /// Where the exemplar came from.
-    pub exemplar: ViewSource,
-    /// Where the probe came from.
-    pub probe: ViewSource,
-    /// How `exemplar_hdr.exr` relates to the photo.
-    pub exemplar_hdr: ExemplarHdr,
-    /// How `probe_hdr.exr` is oriented.
-    pub probe_hdr: ProbeHdr,
-}
+impl ErrorRecord {
+    /// The record of a failure of `capture` at `stage`.
+    pub fn new(capture: &str, stage: &str, message: String, file: Option<String>) -> Self {
+        Self { capture: capture.into(), file, message, schema: ERROR_SCHEMA.into(), software: Software::this(), stage: stage.into() }
+    }
 
-/// One view (exemplar or probe): merged from brackets, or read from a merged file.
-#[derive(Clone, Debug, Serialize)]
-#[serde(untagged)]
-pub enum ViewSource {
-    /// Bracketed exposures merged by swatch.
-    Brackets {
-        /// The bracket folder.
-        brackets: String,
-        /// Number of brackets.
-        count: usize,
-        /// Relative exposure of each bracket (t ISO / 100 / N^2, seconds).
-        relative_exposures_s: Vec<f64>,
-        /// Alignment shift of each bracket, pixels.
-        aligned_offsets_px: Vec<(i32, i32)>,
-        /// The merge mode.
-        merge_mode: crate::hdr::MergeMode,
-        /// Where the camera response came from (none for 16-bit brackets).
-        response: Option<String>,
-        /// Pixels clipped in every bracket.
-        clipped_pixels: usize,
-    },
-    /// An already merged HDR file.
-    File {
-        /// Its path.
-        file: String,
-    },
-}
+    /// Writes `dest/error.json` alone, through a staging folder (it takes the place of a
+    /// package there).
+    pub fn write(&self, dest: &Path) -> Result<()> {
+        write_package(dest, |dir| write_json(dir, ERROR_FILE, self))
+    }
 
-/// `inputs.exemplar_hdr`: the crop of the photo and the scale of exemplar_hdr.exr.
-#[derive(Clone, Debug, Serialize)]
-pub struct ExemplarHdr {
-    /// `[x, y, w, h]` of the crop in photo pixels.
-    pub crop_px: [usize; 4],
-    /// Photo pixels per exemplar_hdr.exr pixel.
-    pub scale: usize,
-}
-
-/// `inputs.probe_hdr`: the panorama's yaw (conventions.md `yaw_deg`), degrees.
-#[derive(Clone, Debug, Serialize)]
-pub struct ProbeHdr {
-    /// Panorama longitude of the camera's viewing direction, degrees.
-    pub yaw_deg: f32,
-}
-
-/// `white_balance` of material.json.
-#[derive(Clone, Debug, Serialize)]
-pub struct WhiteBalance {
-    /// "chart" or "none".
-    pub source: &'static str,
-    /// Per-channel gains applied to exemplar and probe.
-    pub gains: [f32; 3],
-}
-
-/// `diagnostics` of material.json.
-#[derive(Debug, Serialize)]
-pub struct Diagnostics<'a> {
-    /// `[m, loss]` per roughness evaluated.
-    pub profile_loss: &'a [[f32; 2]],
-    /// Advice for the photographer.
-    pub warnings: Vec<String>,
-    /// Optimiser iterations, all fits together.
-    pub iterations: usize,
-    /// Whether a highlight was found (no specular search otherwise).
-    pub highlight_observed: bool,
-    /// Starting diffuse albedo.
-    pub diffuse_init: [f32; 3],
-    /// "frontal" or "automatic".
-    pub diffuse_init_strategy: &'a str,
-    /// Noise level of the prepared photo, sqrt-radiance units.
-    pub noise_sqrt: f32,
-    /// Pixels used after halving.
-    pub photo_pixels: usize,
-}
-
-/// `software` of material.json.
-#[derive(Debug, Serialize)]
-pub struct Software {
-    /// "swatch".
-    pub name: &'static str,
-    /// Crate version.
-    pub version: &'static str,
-}
-
-impl Software {
-    /// This build of swatch.
-    pub fn this() -> Self {
-        Self { name: "swatch", version: env!("CARGO_PKG_VERSION") }
+    /// Reads an error.json; errors name the file and the key.
+    pub fn read(path: &Path) -> Result<Self> {
+        let record: Self = crate::material::record::read_typed(path, "reading the error record")?;
+        if record.schema != ERROR_SCHEMA {
+            return Err(Error::invalid(path, format!("schema \"{}\" is not {ERROR_SCHEMA}", record.schema)));
+        }
+        Ok(record)
     }
 }
 
@@ -175,49 +65,6 @@ pub const PREVIEW_MAX_PX: usize = 256;
 /// Side of the preview sphere: the mask's bounding-box height, within `[64, max]` pixels.
 pub fn preview_size(mask: &Mask, max: usize) -> usize {
     mask.bounding_box().map(|(_, _, _, h)| h).unwrap_or(256).clamp(64, max.max(64))
-}
-
-impl<'a> MaterialJson<'a> {
-    /// Assembles material.json from an estimate (its material without maps or exports).
-    pub fn new(capture: &str, est: &'a Estimate, settings: &'a EstimatorSettings, wb: WhiteBalance, extra_warnings: &[String]) -> Self {
-        Self::from_material(capture, &Material::from_estimate(est), est, settings, wb, extra_warnings)
-    }
-
-    /// Assembles material.json from `material` (brdf, uncertainty) and the estimate's diagnostics.
-    pub fn from_material(
-        capture: &str,
-        material: &Material,
-        est: &'a Estimate,
-        settings: &'a EstimatorSettings,
-        wb: WhiteBalance,
-        extra_warnings: &[String],
-    ) -> Self {
-        let mut warnings = extra_warnings.to_vec();
-        warnings.extend(est.warnings.iter().cloned());
-        Self {
-            schema: SCHEMA,
-            capture: capture.to_string(),
-            brdf: material.brdf_record(),
-            white_balance: wb,
-            diagnostics: Diagnostics {
-                profile_loss: &est.profile_loss,
-                warnings,
-                iterations: est.iterations,
-                highlight_observed: est.highlight_observed,
-                diffuse_init: est.diffuse_init,
-                diffuse_init_strategy: &est.diffuse_init_strategy,
-                noise_sqrt: est.noise_sqrt,
-                photo_pixels: est.photo_pixels,
-            },
-            uncertainty: material.uncertainty.clone(),
-            model_terms: est.model_terms,
-            timings_ms: est.timings_ms.clone(),
-            estimator: settings,
-            process: None,
-            exports: None,
-            software: Software::this(),
-        }
-    }
 }
 
 /// Exposure that maps the 99th-percentile luminance inside `mask` to 0.8 (preview tone mapping
@@ -336,9 +183,16 @@ fn sync_dir(dir: &Path) -> Result<()> {
     std::fs::File::open(dir).and_then(|f| f.sync_all()).map_err(|e| Error::io(dir, "flushing the folder to disk", e))
 }
 
-/// Writes `material.json` into `dir`.
+/// Writes `value` as the JSON file `name` into `dir`. A non-finite number in it is an error
+/// naming its key (serde_json would write it as null), and nothing is written.
 pub fn write_json(dir: &Path, name: &str, value: &impl Serialize) -> Result<()> {
     let path = dir.join(name);
+    if let Some(key) = non_finite_key(value).map_err(|e| Error::invalid(&path, format!("serialising: {e}")))? {
+        return Err(Error::invalid(
+            &path,
+            format!("{key} is not a finite number; {name} was not written (swatch failed to measure it: please report it with the capture)"),
+        ));
+    }
     let text = serde_json::to_string_pretty(value).map_err(|e| Error::invalid(&path, format!("serialising: {e}")))?;
     std::fs::write(&path, text + "\n").map_err(|e| Error::io(&path, "writing", e))
 }
@@ -351,4 +205,96 @@ pub fn write_renders(dir: &Path, sphere: &RgbImage, exemplar: &RgbImage, mask: &
     let (x, y, w, h) = mask.bounding_box().unwrap_or((0, 0, exemplar.width, exemplar.height));
     let preview = crate::image::widened_to(side_by_side(&exemplar.crop(x, y, w, h), sphere), crate::report::PREVIEW_MIN_WIDTH_PX);
     io::write_png_srgb(&dir.join("preview.png"), &preview, exposure)
+}
+
+/// The key path (`a.b.3.c`) of the first non-finite f32 / f64 in `value`, if any.
+pub fn non_finite_key(value: &impl Serialize) -> std::result::Result<Option<String>, serde_value::SerializerError> {
+    fn walk(v: &serde_value::Value, path: &mut Vec<String>) -> Option<String> {
+        use serde_value::Value;
+        let here = |path: &[String], x: f64| Some(format!("{} ({x})", if path.is_empty() { "the value".to_string() } else { path.join(".") }));
+        match v {
+            Value::F32(x) if !x.is_finite() => here(path, f64::from(*x)),
+            Value::F64(x) if !x.is_finite() => here(path, *x),
+            Value::Option(Some(inner)) | Value::Newtype(inner) => walk(inner, path),
+            Value::Seq(items) => items.iter().enumerate().find_map(|(i, item)| {
+                path.push(i.to_string());
+                let found = walk(item, path);
+                path.pop();
+                found
+            }),
+            Value::Map(m) => m.iter().find_map(|(k, item)| {
+                path.push(match k {
+                    Value::String(s) => s.clone(),
+                    other => format!("{other:?}"),
+                });
+                let found = walk(item, path);
+                path.pop();
+                found
+            }),
+            _ => None,
+        }
+    }
+    Ok(walk(&serde_value::to_value(value)?, &mut Vec::new()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("swatch-package-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    /// error.json as main wrote it at e7e4339 reads into the record and is written again byte
+    /// for byte (same keys, same order).
+    #[test]
+    fn error_json_written_before_the_record_reads_and_writes_the_same() {
+        let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/e7e4339");
+        for name in ["process_read_error.json", "process_mesostructure_error.json"] {
+            let path = fixtures.join(name);
+            let record = ErrorRecord::read(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let old = std::fs::read_to_string(&path).unwrap();
+            let dir = scratch("error");
+            let dest = dir.join(&record.capture);
+            record.write(&dest).expect("write");
+            assert_eq!(std::fs::read_to_string(dest.join(ERROR_FILE)).unwrap(), old, "{name}");
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+        let dir = scratch("error-bad");
+        std::fs::write(dir.join(ERROR_FILE), r#"{"capture": "c", "stage": "read"}"#).unwrap();
+        let e = ErrorRecord::read(&dir.join(ERROR_FILE)).unwrap_err().to_string();
+        assert!(e.contains(ERROR_FILE) && e.contains("message"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A NaN anywhere is an error naming its key, and no file is written (serde_json would
+    /// have written null there).
+    #[test]
+    fn a_non_finite_number_is_never_written() {
+        #[derive(Serialize)]
+        struct Inner {
+            values: Vec<f32>,
+        }
+        #[derive(Serialize)]
+        struct Doc {
+            name: &'static str,
+            inner: Option<Inner>,
+            total: f64,
+        }
+        let ok = Doc { name: "a", inner: Some(Inner { values: vec![1.0, 2.0] }), total: 3.0 };
+        assert_eq!(non_finite_key(&ok).unwrap(), None);
+        let bad = Doc { name: "a", inner: Some(Inner { values: vec![1.0, f32::NAN] }), total: 3.0 };
+        assert_eq!(non_finite_key(&bad).unwrap().as_deref(), Some("inner.values.1 (NaN)"));
+        let inf = Doc { name: "a", inner: None, total: f64::INFINITY };
+        assert_eq!(non_finite_key(&inf).unwrap().as_deref(), Some("total (inf)"));
+        let dir = scratch("nan");
+        let e = write_json(&dir, "material.json", &bad).unwrap_err().to_string();
+        assert!(e.contains("material.json") && e.contains("inner.values.1"), "{e}");
+        assert!(!dir.join("material.json").exists(), "a file was written");
+        write_json(&dir, "material.json", &ok).expect("finite values are written");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

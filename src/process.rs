@@ -19,8 +19,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use serde_json::{json, Value};
-
 use crate::capture::{CaptureSpec, ProbeKind};
 use crate::chart::{self, ChartOutcome, ChartSettings};
 use crate::error::{Error, Result};
@@ -29,15 +27,15 @@ use crate::hdr::{self, align::AlignSettings, brackets::BitDepth, MergeSettings, 
 use crate::image::{Mask, RgbImage};
 use crate::export::{self, ExportedMaterial};
 use crate::io;
-use crate::material::{Material, MesostructureMaps};
+use crate::material::{
+    ExemplarHdr, InputsRecord, Material, MaterialRecord, MesostructureMaps, MesostructureRecord, ProbeHdr, ProcessRecord, ViewSource,
+    WhiteBalance, WhiteBalanceSource,
+};
 use crate::mesostructure::{self, Mesostructure, SynthesisSettings};
-use crate::package::{self, ExemplarHdr, InputsRecord, MaterialJson, ProbeHdr, ProcessRecord, ViewSource, WhiteBalance};
+use crate::package::{self, ErrorRecord};
 use crate::probe::{probe_from_image, ProbeLayout};
 use crate::render::shapes::{render_shape, Shape};
 use crate::render::Integrator;
-
-/// Schema identifier of error.json.
-pub const ERROR_SCHEMA: &str = "swatch.error/1";
 
 /// Pixels of context kept around the region of interest when the exemplar is cropped.
 const CROP_MARGIN: usize = 8;
@@ -168,21 +166,20 @@ pub fn process_capture(capture_dir: &Path, dest: &Path, settings: &ProcessSettin
     }
 }
 
+impl ProcessFailure {
+    /// The error.json of this failure of capture `name` (`file`: the path the error names).
+    pub fn record(&self, name: &str) -> ErrorRecord {
+        let file = match &self.error {
+            Error::Io { path, .. } | Error::InvalidInput { path, .. } => Some(path.display().to_string()),
+            _ => None,
+        };
+        ErrorRecord::new(name, self.stage, self.error.to_string(), file)
+    }
+}
+
 /// Writes `dest/error.json` (whole, through a staging folder).
 pub fn write_error(dest: &Path, name: &str, failure: &ProcessFailure) -> Result<()> {
-    let file = match &failure.error {
-        Error::Io { path, .. } | Error::InvalidInput { path, .. } => Some(path.display().to_string()),
-        _ => None,
-    };
-    let body = json!({
-        "schema": ERROR_SCHEMA,
-        "capture": name,
-        "stage": failure.stage,
-        "message": failure.error.to_string(),
-        "file": file,
-        "software": package::Software::this(),
-    });
-    package::write_package(dest, |dir| package::write_json(dir, "error.json", &body))
+    failure.record(name).write(dest)
 }
 
 fn ms_since(t: Instant) -> f64 {
@@ -351,7 +348,8 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
         chart::find_chart(&exemplar.image, exemplar.clipped.as_ref(), &spec.chart, &settings.chart, &exemplar_path).stage("chart")?;
     warnings.extend(outcome.warnings.iter().cloned());
     let gains = outcome.gains();
-    let white_balance = WhiteBalance { source: if outcome.reading.is_some() { "chart" } else { "none" }, gains };
+    let white_balance =
+        WhiteBalance { source: if outcome.reading.is_some() { WhiteBalanceSource::Chart } else { WhiteBalanceSource::None }, gains };
     let View { image: mut exemplar_image, clipped: exemplar_clipped, source: exemplar_source, .. } = exemplar;
     // report.html's chart figure, while the whole photo is in memory.
     let chart_figure = outcome.reading.as_ref().and_then(|r| {
@@ -458,14 +456,15 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
         exports.measure_on_sphere(&probe, &sphere, &sphere_mask);
     }
     timings.insert("exports_fit".to_string(), ms_since(t));
-    let mut material = MaterialJson::from_material(name, &record, &est, &settings.estimator, white_balance.clone(), &warnings);
+    let mut material =
+        MaterialRecord::from_material(name, &record, &est, &settings.estimator, white_balance.clone(), &warnings).stage("estimate")?;
     material.exports = Some(exports.clone());
     let all_warnings = material.diagnostics.warnings.clone();
     timings.insert("total".to_string(), ms_since(t_all));
     material.timings_ms = timings.clone();
     material.process = Some(ProcessRecord {
-        chart: outcome.reading.as_ref(),
-        chart_candidates: &outcome.candidates,
+        chart: outcome.reading.clone(),
+        chart_candidates: outcome.candidates.clone(),
         inputs: InputsRecord {
             exemplar: exemplar_source,
             probe: probe_source,
@@ -473,7 +472,10 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
             probe_hdr: ProbeHdr { yaw_deg: probe.yaw.to_degrees() },
         },
         estimate_steps_ms: est.timings_ms.clone(),
-        mesostructure: mesostructure_json(meso.as_ref(), &est.brdf),
+        mesostructure: match &meso {
+            Some((m, micro)) => MesostructureRecord::synthesised(m, micro.as_ref(), &est.brdf),
+            None => MesostructureRecord::skipped(),
+        },
     });
     package::write_package(dest, |dir| {
         package::write_json(dir, "material.json", &material)?;
@@ -489,68 +491,6 @@ fn run(capture_dir: &Path, dest: &Path, name: &str, settings: &ProcessSettings) 
     .stage("write")?;
     timings.insert("write".to_string(), ms_since(t));
     Ok(ProcessReport { name: name.to_string(), package: dest.to_path_buf(), brdf: est.brdf, uncertainty: est.uncertainty.clone(), white_balance, warnings: all_warnings, timings_ms: timings })
-}
-
-/// The `mesostructure` block of material.json: what was synthesised and how well, or why not;
-/// with the joint fit, the microfacet BRDF beside the estimator's apparent one (`apparent`).
-fn mesostructure_json(m: Option<&(Mesostructure, Option<crate::brdf::Brdf>)>, apparent: &crate::brdf::Brdf) -> Value {
-    let Some((m, micro)) = m else {
-        return json!({"skipped": "no [mesostructure] in capture.toml: BRDF only, no normal or specular-occlusion maps"});
-    };
-    let q = &m.quality;
-    json!({
-        "exemplar": m.exemplar,
-        "master_tile_px": [m.tile_width, m.tile_height],
-        "texture_px": m.large.size,
-        "neighbourhood_px": m.neighbourhood_px,
-        "search": format!("{:?}", m.search),
-        "quality": {
-            "match_error": q.match_error,
-            "rerender_error": q.rerender_error,
-            "flat_baseline_error": q.flat_baseline_error,
-            "photo_scale_px": q.photo_scale_px,
-            "source_scale_px": q.source_scale_px,
-            "scale_ratio": q.scale_ratio,
-            "exemplar_resampled_by": q.scale.factor,
-            "exemplar_scale_measured": q.scale.measured,
-            "exemplar_scale_px": q.exemplar_scale_px,
-            "orientation": {
-                "measured_deg": q.orientation.measured_deg,
-                "exemplar_rotated_by_deg": q.orientation.rotation_deg,
-                "photo_anisotropy": q.orientation.photo_anisotropy,
-                "exemplar_anisotropy": q.orientation.exemplar_anisotropy,
-                "lighting_anisotropy": q.orientation.lighting_anisotropy,
-                "convention": format!(
-                    "degrees counter-clockwise, +x right, +y up the image; the exemplar is rotated only when its anisotropy is at least {}",
-                    mesostructure::orientation::ANISOTROPY_MIN
-                ),
-            },
-            "highlight_tilt_deg": q.highlight_tilt_deg,
-            "texture_vs_master_slope_tv": q.texture_tv_distance,
-            "edge_statistic": {"master_tile": q.edges.tile, "texture": q.edges.texture, "exemplar": q.edges.exemplar},
-        },
-        "master_tile_files": ["master_normal.exr", "master_normal.png", "master_specular_occlusion.exr"],
-        "brdf": match micro {
-            Some(b) => json!({
-                "roughness_apparent": apparent.roughness,
-                "specular_albedo_apparent": apparent.specular_albedo,
-                "roughness_microfacet": b.roughness,
-                "specular_albedo_microfacet": b.specular_albedo,
-                "method": "m and rho_s fitted on the master tile with the resampled exemplar's normals (quantiles of ln(1 + v / median) luminance); rho_d the estimator's",
-                "used_by": "brdf (top level), sphere.exr and preview.png: the apparent BRDF, for a surface rendered without normal maps; normal.exr, master_normal.exr, specular_occlusion.exr and mesostructure_preview.png: the microfacet BRDF, for rendering with the normal map",
-            }),
-            None => json!({
-                "roughness_apparent": apparent.roughness,
-                "used_by": "joint fit off: the normal maps were synthesised with the apparent BRDF (top level)",
-            }),
-        },
-        "timings_ms": {
-            "source": m.timings.source_ms,
-            "matching": m.timings.matching_ms,
-            "texture": m.timings.large_ms,
-            "quality": m.timings.quality_ms,
-        },
-    })
 }
 
 /// Smallest whole factor that brings `long` pixels to at most `max` (1 when already there).

@@ -375,6 +375,46 @@ fn blender_renders_the_gltf_like_sphere_exr() {
     assert!(rms < BLENDER_RELATIVE_RMS_BOUND, "Blender's render is {rms:.3} off sphere.exr (bound {BLENDER_RELATIVE_RMS_BOUND})");
 }
 
+// ---- the material record ----------------------------------------------------------------
+
+/// material.json of a package reads back into the typed record and is its serialisation byte
+/// for byte; the exports redone from the record's material are the ones written; its keys are
+/// those main wrote before the record (tests/fixtures/e7e4339), the estimator block apart; the
+/// estimator block is the summary.
+#[test]
+fn material_json_round_trips_through_the_typed_record() {
+    use swatch::material::{EstimatorRecord, MaterialRecord};
+    let path = sample_package().join("material.json");
+    let text = std::fs::read_to_string(&path).expect("material.json");
+    let record = MaterialRecord::read(&path).expect("typed record");
+    assert_eq!(serde_json::to_string_pretty(&record).expect("serialise") + "\n", text, "material.json is not the record's serialisation");
+    let material = record.material(&path).expect("material");
+    assert_eq!((material.lobe, material.maps.is_none()), (Lobe::Beckmann, true));
+    let mut again = ExportedMaterial::new(&material);
+    let written = record.exports.clone().expect("exports");
+    again.ggx.sphere_relative_rms = written.ggx.sphere_relative_rms;
+    assert_eq!(again, written, "the exports of the record's material differ from those written");
+    let EstimatorRecord::Summary(s) = &record.estimator else { panic!("estimator is not the summary: {:?}", record.estimator) };
+    assert_eq!((s.method, s.speed), (swatch::estimate::Method::Robust, Some(swatch::estimate::Speed::Default)));
+    assert!(s.differs_from_preset.is_empty(), "{:?}", s.differs_from_preset);
+    let terms = s.model_terms.as_ref().expect("the robust method's terms");
+    assert_eq!(terms.used.is_empty(), !record.model_terms.expect("model_terms").any());
+    let old = json_file(&repo().join("tests/fixtures/e7e4339/process_sample_material.json"));
+    crate::process::same_keys(&old, &json_file(&path), "sample material.json");
+    // A package written before the record still renders.
+    let out = scratch("export_render_old").join("old.exr");
+    let o = Command::new(env!("CARGO_BIN_EXE_swatch"))
+        .args(["render", "--material"])
+        .arg(repo().join("tests/fixtures/e7e4339/process_sample_material.json"))
+        .arg("--probe")
+        .arg(repo().join("tests/data/sample_capture/probe.exr"))
+        .args(["--size", "16", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run swatch");
+    assert!(o.status.success() && out.is_file(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 // ---- swatch render reads the material record --------------------------------------------
 
 #[test]

@@ -172,13 +172,8 @@ fn the_estimator_tells_the_lobe_of_a_capture() {
                     truth.roughness
                 );
                 assert_eq!(est.lobe, integ.lobe());
-                let json = swatch::package::MaterialJson::new(
-                    "synthetic",
-                    &est,
-                    &settings,
-                    swatch::package::WhiteBalance { source: "none", gains: [1.0; 3] },
-                    &[],
-                );
+                let json = swatch::material::MaterialRecord::new("synthetic", &est, &settings, swatch::material::WhiteBalance::none(), &[])
+                    .expect("record");
                 assert_eq!(json.brdf.model, integ.lobe().model_name());
                 if integ.lobe() == true_integ.lobe() {
                     let mr = (b.roughness - truth.roughness).abs() / truth.roughness;

@@ -275,6 +275,8 @@ fn bad_captures_get_an_error_json_naming_the_problem_and_nothing_else() {
         let msg = e["message"].as_str().expect("message");
         println!("{name}: [{}] {msg}", e["stage"]);
         assert_eq!(e["schema"], "swatch.error/1");
+        // The keys main wrote before error.json had a typed record.
+        same_keys(&json(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/e7e4339/process_read_error.json")), &e, name);
         assert!(msg.contains(file), "{name}: message does not name {file}: {msg}");
         for w in words {
             assert!(msg.contains(w), "{name}: message lacks {w:?}: {msg}");
@@ -424,6 +426,48 @@ fn mesostructure_is_synthesised_only_when_the_capture_asks_for_it() {
     assert!(!process(&bad, &outbox).status.success());
     let e = json(&outbox.join("unknown_exemplar/error.json"));
     assert!(e["message"].as_str().is_some_and(|s| s.contains("velvet_dream")), "{e}");
+
+    // The typed records (issue 10 point 6): material.json reads back into MaterialRecord and
+    // is written again byte for byte; its keys are those main wrote before the record
+    // (tests/fixtures/e7e4339), the estimator block apart; error.json has the same keys too.
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/e7e4339");
+    let path = outbox.join("textured/material.json");
+    let record = swatch::material::MaterialRecord::read(&path).expect("typed record");
+    let text = std::fs::read_to_string(&path).expect("material.json");
+    assert_eq!(serde_json::to_string_pretty(&record).expect("serialise") + "\n", text, "material.json is not the record's serialisation");
+    assert!(record.material(&path).expect("material").maps.is_some(), "the record's material has no maps");
+    same_keys(&json(&fixtures.join("process_textured_material.json")), &json(&path), "textured material.json");
+    same_keys(&json(&fixtures.join("process_mesostructure_error.json")), &e, "error.json");
+    let record = swatch::package::ErrorRecord::read(&outbox.join("unknown_exemplar/error.json")).expect("typed error record");
+    assert_eq!((record.stage.as_str(), record.capture.as_str()), ("mesostructure", "unknown_exemplar"));
+}
+
+/// Every key path of `old` (array elements as `[]`) is in `new` and the other way round, the
+/// `estimator` block apart (issue 10 point 6 changed only that one).
+pub fn same_keys(old: &Value, new: &Value, what: &str) {
+    fn paths(v: &Value, prefix: String, out: &mut std::collections::BTreeSet<String>) {
+        match v {
+            Value::Object(m) => m.iter().for_each(|(k, x)| paths(x, format!("{prefix}.{k}"), out)),
+            Value::Array(a) => a.iter().for_each(|x| paths(x, format!("{prefix}[]"), out)),
+            _ => {
+                out.insert(prefix);
+            }
+        }
+    }
+    let keys = |v: &Value| {
+        let mut out = std::collections::BTreeSet::new();
+        paths(v, String::new(), &mut out);
+        out.retain(|k| !k.starts_with(".estimator"));
+        out
+    };
+    let (a, b) = (keys(old), keys(new));
+    let gone: Vec<&String> = a.difference(&b).collect();
+    let added: Vec<&String> = b.difference(&a).collect();
+    assert!(
+        gone.is_empty() && added.is_empty(),
+        "{what}: keys differ from those written at e7e4339 (tests/fixtures/e7e4339): gone {gone:?}, added {added:?}; \
+         a key added on purpose goes into README's description of the package and the fixture's README"
+    );
 }
 
 #[test]

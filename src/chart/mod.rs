@@ -140,7 +140,7 @@ impl Default for ChartSettings {
 }
 
 /// How the chart's corners were found.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase", tag = "by")]
 pub enum CornerSource {
     /// One of the detectors (its candidate's `detector`).
@@ -153,7 +153,7 @@ pub enum CornerSource {
 }
 
 /// One patch read from the HDR photo.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct PatchReading {
     /// Per-channel median of the unclipped samples, linear radiance (0 when none).
     pub median: [f32; 3],
@@ -164,7 +164,7 @@ pub struct PatchReading {
 }
 
 /// The chart as found and read.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct ChartReading {
     /// Outer corners of the 24-patch area in image pixels: dark skin, bluish green, black,
     /// white (capture-format.md).
@@ -188,7 +188,7 @@ pub struct ChartReading {
 }
 
 /// One chart candidate, accepted or not, as material.json keeps it.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Candidate {
     /// Which detector found it, on which copy of the photo.
     pub detector: String,

@@ -14,7 +14,7 @@ pub mod usd;
 
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::brdf::{Brdf, Lobe};
 use crate::error::{Error, Result};
@@ -29,7 +29,7 @@ use crate::material::{fit_ggx, ior_for_f0, GgxFit, Material};
 pub const SPECULAR_OCCLUSION_PNG: &str = "specular_occlusion.png";
 
 /// Maps the exports reference, file names relative to the package folder.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ExportMaps {
     /// Tangent-space normal map, 8-bit linear, green up.
     pub normal_png: String,
@@ -40,10 +40,10 @@ pub struct ExportMaps {
 }
 
 /// The material as the exports write it (material.json `exports`).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ExportedMaterial {
     /// Which BRDF of material.json the exports carry.
-    pub source: &'static str,
+    pub source: String,
     /// Its values (rho_d, rho_s, and the source lobe's m).
     pub brdf: Brdf,
     /// The GGX lobe fitted to it.
@@ -55,7 +55,7 @@ pub struct ExportedMaterial {
     /// Normal and specular-occlusion maps, when the package has mesostructure.
     pub maps: Option<ExportMaps>,
     /// Files written.
-    pub files: Vec<&'static str>,
+    pub files: Vec<String>,
 }
 
 impl ExportedMaterial {
@@ -78,7 +78,7 @@ impl ExportedMaterial {
         if maps.is_some() {
             files.push(SPECULAR_OCCLUSION_PNG);
         }
-        Self { source, brdf, ggx, ior, specular_colour, maps, files }
+        Self { source: source.into(), brdf, ggx, ior, specular_colour, maps, files: files.into_iter().map(String::from).collect() }
     }
 }
 

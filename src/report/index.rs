@@ -97,12 +97,12 @@ fn card(h: &mut String, r: &Row) {
                  <span class=\"num\" data-key=\"diffuse_albedo\">{}, {}, {}</span></td></tr>\
                  <tr><th>rho_s</th><td class=\"num\" data-key=\"specular_albedo\">{}</td></tr>\
                  <tr><th>m</th><td class=\"num\" data-key=\"roughness\">{}</td></tr></table>",
-                srgb_hex(d.map(|x| x as f32)),
-                num(Some(d[0]), 4),
-                num(Some(d[1]), 4),
-                num(Some(d[2]), 4),
-                num(Some(m.specular_albedo), 4),
-                num(Some(m.roughness), 4)
+                srgb_hex(d),
+                num(Some(d[0].into()), 4),
+                num(Some(d[1].into()), 4),
+                num(Some(d[2].into()), 4),
+                num(Some(m.specular_albedo.into()), 4),
+                num(Some(m.roughness.into()), 4)
             );
             if r.state == RowState::Running {
                 h.push_str("<p class=\"muted\">values of the previous version; a new one is being processed</p>\n");

@@ -2,17 +2,18 @@
 //! exposure (preview.png), the profile loss over roughness, the chart with the patches read
 //! (chart.png with the sampled squares outlined, and each patch's reading beside its reference
 //! colour), the white-balance gains, warnings and timings. Every value is read back from the
-//! package's own material.json, so the page shows what the package says.
+//! package's own material.json (through the typed record, [`MaterialRecord`]), so the page
+//! shows what the package says.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
-
-use serde_json::Value;
 
 use super::{esc, num, srgb_hex, STYLE};
 use crate::chart::{ChartReading, Reference, FIRST_NEUTRAL};
 use crate::error::{Error, Result};
 use crate::image::{luminance, RgbImage};
+use crate::material::MaterialRecord;
 
 /// File name of the package report.
 pub const REPORT_FILE: &str = "report.html";
@@ -95,8 +96,7 @@ impl ChartFigure {
 /// folder `dir`, which already holds material.json and preview.png.
 pub fn write_package_report(dir: &Path, chart: Option<&ChartFigure>) -> Result<()> {
     let path = dir.join("material.json");
-    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, "reading", e))?;
-    let material: Value = serde_json::from_str(&text).map_err(|e| Error::invalid(&path, format!("not valid JSON: {e}")))?;
+    let material = MaterialRecord::read(&path)?;
     if let Some(fig) = chart {
         crate::io::write_png_srgb(&dir.join(CHART_FILE), &fig.image, fig.exposure)?;
     }
@@ -105,25 +105,26 @@ pub fn write_package_report(dir: &Path, chart: Option<&ChartFigure>) -> Result<(
     super::write_text_atomically(&dir.join(REPORT_FILE), &page)
 }
 
-fn f(v: &Value, ptr: &str) -> Option<f64> {
-    v.pointer(ptr).and_then(Value::as_f64).filter(|x| x.is_finite())
+/// `x` when finite.
+fn finite(x: f32) -> Option<f64> {
+    Some(f64::from(x)).filter(|v| v.is_finite())
 }
 
-fn f3(v: &Value, ptr: &str) -> Option<[f64; 3]> {
-    let a = v.pointer(ptr)?.as_array()?;
-    let g = |i: usize| a.get(i).and_then(Value::as_f64).filter(|x| x.is_finite());
-    Some([g(0)?, g(1)?, g(2)?])
+/// The three values when all are finite.
+fn finite3(x: [f32; 3]) -> Option<[f64; 3]> {
+    Some([finite(x[0])?, finite(x[1])?, finite(x[2])?])
 }
 
 /// The page for `m` (a material.json); `has` says which files the package holds.
-fn html(m: &Value, figure: Option<&ChartFigure>, has: &dyn Fn(&str) -> bool, path: &Path) -> Result<String> {
-    let missing = |key: &str| Error::invalid(path, format!("{key} is missing or not a finite number"));
-    let capture = m.get("capture").and_then(Value::as_str).unwrap_or("capture");
-    let rho_d = f3(m, "/brdf/diffuse_albedo").ok_or_else(|| missing("brdf.diffuse_albedo"))?;
-    let rho_s = f(m, "/brdf/specular_albedo").ok_or_else(|| missing("brdf.specular_albedo"))?;
-    let rough = f(m, "/brdf/roughness").ok_or_else(|| missing("brdf.roughness"))?;
-    let model = m.pointer("/brdf/model").and_then(Value::as_str).unwrap_or("unknown");
-    let interval = |ptr: &str| Some((f(m, &format!("{ptr}/low"))?, f(m, &format!("{ptr}/high"))?));
+fn html(m: &MaterialRecord, figure: Option<&ChartFigure>, has: &dyn Fn(&str) -> bool, path: &Path) -> Result<String> {
+    let missing = |key: &str| Error::invalid(path, format!("{key} is not a finite number"));
+    let capture = m.capture.as_str();
+    let rho_d = finite3(m.brdf.diffuse_albedo).ok_or_else(|| missing("brdf.diffuse_albedo"))?;
+    let rho_s = finite(m.brdf.specular_albedo).ok_or_else(|| missing("brdf.specular_albedo"))?;
+    let rough = finite(m.brdf.roughness).ok_or_else(|| missing("brdf.roughness"))?;
+    let model = m.brdf.model.as_str();
+    let u = m.uncertainty.as_ref();
+    let interval = |i: Option<&crate::estimate::uncertainty::Interval>| Some((finite(i?.low)?, finite(i?.high)?));
     let mut h = String::new();
     let _ = writeln!(
         h,
@@ -132,8 +133,8 @@ fn html(m: &Value, figure: Option<&ChartFigure>, has: &dyn Fn(&str) -> bool, pat
         esc(capture),
         esc(capture),
         esc(model),
-        esc(m.pointer("/software/name").and_then(Value::as_str).unwrap_or("")),
-        esc(m.pointer("/software/version").and_then(Value::as_str).unwrap_or("")),
+        esc(&m.software.name),
+        esc(&m.software.version),
     );
 
     // The estimate.
@@ -148,13 +149,13 @@ fn html(m: &Value, figure: Option<&ChartFigure>, has: &dyn Fn(&str) -> bool, pat
         num(Some(rho_d[0]), 4),
         num(Some(rho_d[1]), 4),
         num(Some(rho_d[2]), 4),
-        iv(interval("/uncertainty/diffuse_albedo/0"), 3),
-        iv(interval("/uncertainty/diffuse_albedo/1"), 3),
-        iv(interval("/uncertainty/diffuse_albedo/2"), 3),
+        iv(interval(u.map(|u| &u.diffuse_albedo[0])), 3),
+        iv(interval(u.map(|u| &u.diffuse_albedo[1])), 3),
+        iv(interval(u.map(|u| &u.diffuse_albedo[2])), 3),
         num(Some(rho_s), 4),
-        iv(interval("/uncertainty/specular_albedo"), 4),
+        iv(interval(u.map(|u| &u.specular_albedo)), 4),
         num(Some(rough), 4),
-        iv(interval("/uncertainty/roughness"), 4),
+        iv(interval(u.map(|u| &u.roughness)), 4),
     );
 
     // Photo beside the render.
@@ -172,12 +173,8 @@ fn html(m: &Value, figure: Option<&ChartFigure>, has: &dyn Fn(&str) -> bool, pat
 
     // Profile loss.
     h.push_str("<h2>Profile loss over roughness</h2>\n");
-    let profile: Vec<[f64; 2]> = m
-        .pointer("/diagnostics/profile_loss")
-        .and_then(Value::as_array)
-        .map(|a| a.iter().filter_map(|p| Some([p.get(0)?.as_f64()?, p.get(1)?.as_f64()?])).collect())
-        .unwrap_or_default();
-    match super::plot::profile_svg(&profile, Some(rough), interval("/uncertainty/roughness")) {
+    let profile: Vec<[f64; 2]> = m.diagnostics.profile_loss.iter().filter_map(|&[r, l]| Some([finite(r)?, finite(l)?])).collect();
+    match super::plot::profile_svg(&profile, Some(rough), interval(u.map(|u| &u.roughness))) {
         Some(svg) => {
             let _ = writeln!(
                 h,
@@ -191,22 +188,22 @@ fn html(m: &Value, figure: Option<&ChartFigure>, has: &dyn Fn(&str) -> bool, pat
 
     // Chart and white balance.
     h.push_str("<h2>Chart and white balance</h2>\n");
-    let gains = f3(m, "/white_balance/gains");
+    let gains = finite3(m.white_balance.gains);
     let _ = write!(
         h,
         "<table><tr><th>source</th><td data-key=\"white_balance_source\">{}</td></tr><tr><th>gains R, G, B</th><td class=\"num\" data-key=\"gains\">{}</td></tr>",
-        esc(m.pointer("/white_balance/source").and_then(Value::as_str).unwrap_or("unknown")),
+        esc(m.white_balance.source.as_str()),
         gains.map(|g| format!("{}, {}, {}", num(Some(g[0]), 4), num(Some(g[1]), 4), num(Some(g[2]), 4))).unwrap_or_else(|| "n/a".into())
     );
-    let chart = m.get("chart").filter(|c| !c.is_null());
+    let chart = m.process.as_ref().and_then(|p| p.chart.as_ref());
     if let Some(c) = chart {
         let _ = write!(
             h,
             "<tr><th>neutral patches used</th><td class=\"num\">{}</td></tr><tr><th>neutral residual after the gains</th><td class=\"num\">{} %</td></tr>\
              <tr><th>fit error (rms log, all patches)</th><td class=\"num\">{}</td></tr>",
-            num(f(c, "/neutrals_used"), 0),
-            num(f(c, "/neutral_residual").map(|x| 100.0 * x), 2),
-            num(f(c, "/fit_error"), 3)
+            num(Some(c.neutrals_used as f64), 0),
+            num(finite(c.neutral_residual).map(|x| 100.0 * x), 2),
+            num(finite(c.fit_error), 3)
         );
     }
     h.push_str("</table>\n");
@@ -220,17 +217,13 @@ fn html(m: &Value, figure: Option<&ChartFigure>, has: &dyn Fn(&str) -> bool, pat
     }
 
     // Warnings.
-    let warnings: Vec<String> = m
-        .pointer("/diagnostics/warnings")
-        .and_then(Value::as_array)
-        .map(|a| a.iter().map(|w| w.as_str().map_or_else(|| w.to_string(), str::to_string)).collect())
-        .unwrap_or_default();
+    let warnings = m.warnings();
     let _ = writeln!(h, "<h2>Warnings (<span data-key=\"warnings\">{}</span>)</h2>", warnings.len());
     if warnings.is_empty() {
         h.push_str("<p class=\"muted\">none</p>\n");
     } else {
         h.push_str("<ul class=\"warn\">");
-        for w in &warnings {
+        for w in warnings {
             let _ = write!(h, "<li>{}</li>", esc(w));
         }
         h.push_str("</ul>\n");
@@ -238,9 +231,9 @@ fn html(m: &Value, figure: Option<&ChartFigure>, has: &dyn Fn(&str) -> bool, pat
 
     // Timings.
     h.push_str("<h2>Timings</h2>\n");
-    h.push_str(&timings_table(m.get("timings_ms"), "stage", "timings"));
-    if let Some(steps) = m.get("estimate_steps_ms") {
-        h.push_str(&timings_table(Some(steps), "estimate step", "estimate_steps"));
+    h.push_str(&timings_table(&m.timings_ms, "stage", "timings"));
+    if let Some(p) = &m.process {
+        h.push_str(&timings_table(&p.estimate_steps_ms, "estimate step", "estimate_steps"));
     }
     h.push_str("</body></html>\n");
     Ok(h)
@@ -268,13 +261,10 @@ fn chart_overlay(fig: &ChartFigure) -> String {
 
 /// Each patch's reading (white-balanced, scaled so the neutral row matches the reference on
 /// average) beside its reference colour: reference above, reading below, sRGB.
-fn patch_grid(chart: &Value, gains: [f64; 3]) -> String {
+fn patch_grid(chart: &ChartReading, gains: [f64; 3]) -> String {
     let Ok(reference) = Reference::classic() else { return String::new() };
-    let readings: Vec<Option<[f64; 3]>> = chart
-        .get("patches")
-        .and_then(Value::as_array)
-        .map(|a| a.iter().map(|p| f3(p, "/median").map(|m| [m[0] * gains[0], m[1] * gains[1], m[2] * gains[2]])).collect())
-        .unwrap_or_default();
+    let readings: Vec<Option<[f64; 3]>> =
+        chart.patches.iter().map(|p| finite3(p.median).map(|m| [m[0] * gains[0], m[1] * gains[1], m[2] * gains[2]])).collect();
     if readings.len() != reference.patches.len() {
         return String::new();
     }
@@ -321,10 +311,9 @@ fn patch_grid(chart: &Value, gains: [f64; 3]) -> String {
     s
 }
 
-/// A table of the milliseconds in `v` (an object of numbers), longest first.
-fn timings_table(v: Option<&Value>, what: &str, key: &str) -> String {
-    let Some(obj) = v.and_then(Value::as_object) else { return String::new() };
-    let mut rows: Vec<(&String, f64)> = obj.iter().filter_map(|(k, v)| Some((k, v.as_f64()?))).filter(|(_, v)| v.is_finite()).collect();
+/// A table of the milliseconds in `ms`, longest first.
+fn timings_table(ms: &BTreeMap<String, f64>, what: &str, key: &str) -> String {
+    let mut rows: Vec<(&String, f64)> = ms.iter().map(|(k, &v)| (k, v)).filter(|(_, v)| v.is_finite()).collect();
     rows.sort_by(|a, b| b.1.total_cmp(&a.1).then_with(|| a.0.cmp(b.0)));
     let mut s = format!("<table data-key=\"{key}\"><tr><th>{what}</th><th class=\"num\">time</th></tr>");
     for (k, ms) in rows {

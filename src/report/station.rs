@@ -6,9 +6,10 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
 
 use crate::error::{Error, Result};
+use crate::material::MaterialHead;
+use crate::package::{ErrorRecord, ERROR_FILE};
 use crate::watch::journal::{Entry, Journal, JournalView};
 
 /// File name of the queue state in the outbox.
@@ -94,33 +95,31 @@ pub struct MaterialValues {
     /// `brdf.model`.
     pub model: String,
     /// rho_d, linear RGB.
-    pub diffuse_albedo: [f64; 3],
+    pub diffuse_albedo: [f32; 3],
     /// rho_s.
-    pub specular_albedo: f64,
+    pub specular_albedo: f32,
     /// m.
-    pub roughness: f64,
+    pub roughness: f32,
     /// `diagnostics.warnings`.
     pub warnings: Vec<String>,
 }
 
 impl MaterialValues {
-    /// Reads them from a material.json (the error names the file and the key).
+    /// Reads them from a material.json ([`MaterialHead`]; the error names the file and the key).
     pub fn read(path: &Path) -> Result<Self> {
-        let v = read_json(path)?;
-        let bad = |key: &str| Error::invalid(path, format!("{key} is missing or not a finite number"));
-        let number = |ptr: &str| v.pointer(ptr).and_then(Value::as_f64).filter(|x| x.is_finite()).ok_or_else(|| bad(&ptr[1..].replace('/', ".")));
-        let diffuse_albedo = [number("/brdf/diffuse_albedo/0")?, number("/brdf/diffuse_albedo/1")?, number("/brdf/diffuse_albedo/2")?];
-        let warnings = v
-            .pointer("/diagnostics/warnings")
-            .and_then(Value::as_array)
-            .map(|a| a.iter().map(|w| w.as_str().map_or_else(|| w.to_string(), str::to_string)).collect())
-            .unwrap_or_default();
+        let head = MaterialHead::read(path)?;
+        let b = &head.brdf;
+        let number = |key: &str, x: f32| Some(x).filter(|v| v.is_finite()).ok_or_else(|| Error::invalid(path, format!("{key} is not a finite number")));
         Ok(Self {
-            model: v.pointer("/brdf/model").and_then(Value::as_str).unwrap_or("unknown").to_string(),
-            diffuse_albedo,
-            specular_albedo: number("/brdf/specular_albedo")?,
-            roughness: number("/brdf/roughness")?,
-            warnings,
+            model: if b.model.is_empty() { "unknown".into() } else { b.model.clone() },
+            diffuse_albedo: [
+                number("brdf.diffuse_albedo.0", b.diffuse_albedo[0])?,
+                number("brdf.diffuse_albedo.1", b.diffuse_albedo[1])?,
+                number("brdf.diffuse_albedo.2", b.diffuse_albedo[2])?,
+            ],
+            specular_albedo: number("brdf.specular_albedo", b.specular_albedo)?,
+            roughness: number("brdf.roughness", b.roughness)?,
+            warnings: head.warnings().to_vec(),
         })
     }
 }
@@ -197,11 +196,6 @@ pub struct StationSummary {
     pub queue: Option<QueueState>,
     /// Captures older than the rows kept (not listed; `swatch status --last N` lists them).
     pub older: usize,
-}
-
-fn read_json(path: &Path) -> Result<Value> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, "reading", e))?;
-    serde_json::from_str(&text).map_err(|e| Error::invalid(path, format!("not valid JSON: {e}")))
 }
 
 impl StationSummary {
@@ -305,9 +299,7 @@ fn row(outbox: &Path, e: &Entry) -> Row {
         .then(|| MaterialValues::read(&material_path).map_err(|err| err.to_string()))
         .or_else(|| (state == RowState::Done).then(|| Err(format!("{}: the package is gone", material_path.display()))));
     let failure = (state == RowState::Failed).then(|| {
-        let from_file = read_json(&dir.join("error.json")).ok().and_then(|v| {
-            Some(Failure::new(v.get("stage")?.as_str()?, v.get("message")?.as_str()?))
-        });
+        let from_file = ErrorRecord::read(&dir.join(ERROR_FILE)).ok().map(|r| Failure::new(&r.stage, &r.message));
         from_file.unwrap_or_else(|| {
             // error.json gone or unreadable: the journal's message is "stage: message".
             let m = e.message.clone().unwrap_or_else(|| "no message journalled".into());
@@ -371,11 +363,12 @@ mod tests {
         )
         .unwrap();
         std::fs::create_dir_all(outbox.join("b")).unwrap();
-        std::fs::write(outbox.join("b/error.json"), r#"{"stage": "merge", "message": "b/IMG_1.jpg: truncated"}"#).unwrap();
+        ErrorRecord::new("b", "merge", "b/IMG_1.jpg: truncated".into(), Some("b/IMG_1.jpg".into())).write(&outbox.join("b")).unwrap();
         let mut done = entry("a", "v1", "done", 30);
         done.ms = Some(1500.0);
         let mut failed = entry("b", "v1", "failed", 20);
-        failed.message = Some("merge: b/IMG_1.jpg: truncated".into());
+        // Not error.json's message: the row must show the file's.
+        failed.message = Some("merge: as journalled".into());
         let entries = vec![
             entry("a", "v0", "claimed", 1),
             entry("a", "v0", "done", 2),
@@ -422,7 +415,7 @@ mod tests {
         std::fs::write(outbox.join("a/material.json"), r#"{"brdf": {"diffuse_albedo": [0.5, 0.5], "specular_albedo": 0.04, "roughness": 0.06}}"#).unwrap();
         let s = StationSummary::from_entries(&outbox, &[entry("a", "v", "done", 1)], None).unwrap();
         let err = s.rows[0].material.clone().unwrap().unwrap_err();
-        assert!(err.contains("material.json") && err.contains("brdf.diffuse_albedo.2"), "{err}");
+        assert!(err.contains("material.json") && err.contains("brdf.diffuse_albedo") && err.contains("length 2"), "{err}");
         std::fs::write(outbox.join(QUEUE_FILE), "{").unwrap();
         let e = StationSummary::from_entries(&outbox, &[], None).unwrap_err().to_string();
         assert!(e.contains(QUEUE_FILE), "{e}");

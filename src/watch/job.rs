@@ -9,7 +9,6 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Instant;
 
-use serde_json::json;
 use tracing::{debug, info, warn};
 
 use super::child::{self, ChildEnd, ChildRunner, JobReport};
@@ -129,11 +128,9 @@ pub fn run_job(job: &Ready, ctx: &JobContext, queue: &dyn TaskQueue) -> Outcome 
                 b.diffuse_albedo[0], b.diffuse_albedo[1], b.diffuse_albedo[2], b.specular_albedo, b.roughness,
             );
             let mut e = Entry::new(&job.name, &job.version, "done");
-            e.brdf = Some(json!({
-                "diffuse_albedo": b.diffuse_albedo,
-                "specular_albedo": b.specular_albedo,
-                "roughness": b.roughness,
-            }));
+            // The brdf block of material.json, values only (the typed Brdf: finite, as the
+            // package writer checked).
+            e.brdf = serde_json::to_value(b).ok();
             e
         }
         JobReport::Failed { stage, message } => {

@@ -2,7 +2,10 @@
 //! values with the model that gives them meaning (conventions.md), the 90 % intervals when the
 //! estimator has them, the mesostructure maps when the package has them, and the conversion to
 //! the GGX lobe that glTF, USD and MaterialX use ([`GgxFit`]). Package writing, the exports,
-//! `swatch render` and the estimator's result all go through [`Material`].
+//! `swatch render` and the estimator's result all go through [`Material`]; material.json itself
+//! is [`MaterialRecord`] ([`record`]), written from it and read back into it.
+
+pub mod record;
 
 use std::path::Path;
 
@@ -12,6 +15,11 @@ use crate::brdf::{schlick_parts, Brdf, Lobe};
 use crate::error::{Error, Result};
 use crate::estimate::uncertainty::Uncertainty;
 use crate::estimate::Estimate;
+
+pub use record::{
+    Diagnostics, EstimatorRecord, EstimatorSummary, ExemplarHdr, InputsRecord, MaterialHead, MaterialRecord, MesostructureRecord,
+    ProbeHdr, ProcessRecord, Software, TermsSummary, ViewSource, WhiteBalance, WhiteBalanceSource, SCHEMA,
+};
 
 /// Every model swatch can render, by its material.json name.
 pub const KNOWN_LOBES: [Lobe; 2] = [Lobe::Beckmann, Lobe::Ggx];
@@ -69,7 +77,9 @@ pub struct Material {
 /// material.json's `brdf` block (capture-format.md), field for field.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BrdfRecord {
-    /// The model's name ([`Lobe::model_name`]).
+    /// The model's name ([`Lobe::model_name`]); read as empty when the file has none, which
+    /// [`Material::from_brdf_record`] refuses.
+    #[serde(default)]
     pub model: String,
     /// rho_d, linear RGB.
     pub diffuse_albedo: [f32; 3],
@@ -100,27 +110,32 @@ impl Material {
         self.maps.as_ref().map(|m| m.brdf).unwrap_or(self.brdf)
     }
 
-    /// Reads the material of a material.json: its `brdf` block, whose `model` must be one
-    /// swatch knows ([`KNOWN_LOBES`]), and, when present, `uncertainty`. Errors name the file.
+    /// Reads the material of a material.json ([`MaterialHead`]: its `brdf` block, whose
+    /// `model` must be one swatch knows ([`KNOWN_LOBES`]), and `uncertainty` when present;
+    /// no maps). Errors name the file and the key.
     pub fn read(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, "reading the material", e))?;
-        let v: serde_json::Value =
-            serde_json::from_str(&text).map_err(|e| Error::invalid(path, format!("not valid JSON: {e}")))?;
-        let b = v.get("brdf").ok_or_else(|| Error::invalid(path, "no \"brdf\" object"))?;
-        let model = match b.get("model") {
-            Some(serde_json::Value::String(s)) => s.clone(),
-            Some(other) => return Err(Error::invalid(path, format!("brdf.model must be a string, got {other}"))),
-            None => return Err(Error::invalid(path, "brdf.model is missing: it names the reflectance model the values belong to")),
-        };
-        let Some(lobe) = lobe_of_model(&model) else {
+        let head = MaterialHead::read(path)?;
+        Self::from_brdf_record(&head.brdf, head.uncertainty, path)
+    }
+
+    /// The material of a `brdf` block (no maps): the model must be one swatch knows, the
+    /// albedos in [0, 1] and the roughness positive; `path` names the file in errors.
+    pub fn from_brdf_record(b: &BrdfRecord, uncertainty: Option<Uncertainty>, path: &Path) -> Result<Self> {
+        if b.model.is_empty() {
+            return Err(Error::invalid(path, "brdf.model is missing: it names the reflectance model the values belong to"));
+        }
+        let Some(lobe) = lobe_of_model(&b.model) else {
             let known: Vec<&str> = KNOWN_LOBES.iter().map(|l| l.model_name()).collect();
             return Err(Error::invalid(
                 path,
-                format!("brdf.model \"{model}\" is not a model swatch knows (it renders {}); its values cannot be rendered with another model", known.join(", ")),
+                format!(
+                    "brdf.model \"{}\" is not a model swatch knows (it renders {}); its values cannot be rendered with another model",
+                    b.model,
+                    known.join(", ")
+                ),
             ));
         };
-        let brdf: Brdf = serde_json::from_value(b.clone())
-            .map_err(|e| Error::invalid(path, format!("\"brdf\" needs diffuse_albedo, specular_albedo, roughness: {e}")))?;
+        let brdf = Brdf { diffuse_albedo: b.diffuse_albedo, specular_albedo: b.specular_albedo, roughness: b.roughness };
         let ok = brdf.diffuse_albedo.iter().all(|x| (0.0..=1.0).contains(x))
             && (0.0..=1.0).contains(&brdf.specular_albedo)
             && brdf.roughness.is_finite()
@@ -128,12 +143,6 @@ impl Material {
         if !ok {
             return Err(Error::invalid(path, "albedos must lie in [0, 1] and roughness must be positive"));
         }
-        let uncertainty = match v.get("uncertainty") {
-            None | Some(serde_json::Value::Null) => None,
-            Some(u) => Some(
-                serde_json::from_value(u.clone()).map_err(|e| Error::invalid(path, format!("\"uncertainty\" is malformed: {e}")))?,
-            ),
-        };
         Ok(Self { lobe, brdf, uncertainty, maps: None })
     }
 }
@@ -155,11 +164,11 @@ pub struct GgxFit {
     /// The same with alpha = m, the conversion often assumed.
     pub relative_rms_error_alpha_equals_m: f32,
     /// What was minimised.
-    pub objective: &'static str,
+    pub objective: String,
     /// Relative RMS difference, over the sphere's pixels, of swatch's render of the fitted GGX
     /// lobe from `sphere.exr` (the source lobe), both under the capture's probe: what the
     /// conversion changes in the picture (absent until measured).
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sphere_relative_rms: Option<f32>,
 }
 
@@ -254,7 +263,7 @@ pub fn fit_ggx(source: Lobe, m: f32, rho_s: f32) -> GgxFit {
             perceptual_roughness: m.sqrt(),
             relative_rms_error: 0.0,
             relative_rms_error_alpha_equals_m: 0.0,
-            objective: "identity (the source lobe is GGX)",
+            objective: "identity (the source lobe is GGX)".into(),
             sphere_relative_rms: None,
         };
     }
@@ -289,7 +298,7 @@ pub fn fit_ggx(source: Lobe, m: f32, rho_s: f32) -> GgxFit {
         perceptual_roughness: alpha.sqrt(),
         relative_rms_error: err(alpha).sqrt() as f32,
         relative_rms_error_alpha_equals_m: err(m).sqrt() as f32,
-        objective,
+        objective: objective.into(),
         sphere_relative_rms: None,
     }
 }
