@@ -100,7 +100,7 @@ impl MaterialRecord {
             uncertainty: material.uncertainty.clone(),
             model_terms: est.model_terms,
             timings_ms: est.timings_ms.clone(),
-            estimator: EstimatorRecord::Summary(EstimatorSummary::of(settings, est.model_terms.as_ref())?),
+            estimator: EstimatorRecord::Summary(Box::new(EstimatorSummary::of(settings, est.model_terms.as_ref())?)),
             process: None,
             exports: None,
             software: Software::this(),
@@ -287,7 +287,7 @@ impl Software {
 #[serde(untagged)]
 pub enum EstimatorRecord {
     /// What the estimate was made with ([`EstimatorSummary`]).
-    Summary(EstimatorSummary),
+    Summary(Box<EstimatorSummary>),
     /// Packages written up to commit e7e4339: every setting of that version's
     /// `EstimatorSettings` (told apart by its `prefilter` key), kept as written.
     AllSettings(serde_json::Value),
@@ -299,7 +299,7 @@ impl<'de> Deserialize<'de> for EstimatorRecord {
         if v.get("prefilter").is_some() {
             return Ok(EstimatorRecord::AllSettings(v));
         }
-        from_value(&v).map(EstimatorRecord::Summary).map_err(serde::de::Error::custom)
+        from_value(&v).map(|s| EstimatorRecord::Summary(Box::new(s))).map_err(serde::de::Error::custom)
     }
 }
 
@@ -822,7 +822,7 @@ mod tests {
         assert_eq!(paper.paper.as_ref(), Some(&crate::estimate::paper::PaperParams::default()), "the paper's open choices");
         assert!(s.paper.is_none() && s.sphere_diameter == preset.sphere_diameter);
         assert!(paper.differs_from_preset.is_empty(), "{:?}", paper.differs_from_preset);
-        let back: EstimatorRecord = serde_json::from_str(&serde_json::to_string(&EstimatorRecord::Summary(s.clone())).unwrap()).unwrap();
+        let back: EstimatorRecord = serde_json::from_str(&serde_json::to_string(&EstimatorRecord::Summary(Box::new(s.clone()))).unwrap()).unwrap();
         let EstimatorRecord::Summary(back) = back else { panic!("not a summary") };
         assert_eq!((back.method, back.speed, back.differs_from_preset.len()), (s.method, s.speed, 2));
     }
