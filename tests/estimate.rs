@@ -536,7 +536,7 @@ fn painted_shadow_is_detected_and_recorded() {
     let clean = auto(&photo);
     let terms = clean.model_terms.expect("robust estimates record their terms");
     assert!(!terms.shadowing.used && !terms.interreflection.used, "clean convex render: {terms:?}");
-    assert_eq!(terms.surface, Surface::Triangles, "clean convex render: {terms:?}");
+    assert_eq!(terms.surface(), Surface::Triangles, "clean convex render: {terms:?}");
     let mut shadowed = photo.clone();
     let (w, h) = (photo.width, photo.height);
     for y in 0..h {
@@ -550,7 +550,7 @@ fn painted_shadow_is_detected_and_recorded() {
     let terms = auto(&shadowed).model_terms.expect("terms");
     assert!(terms.shadowing.used, "{terms:?}");
     assert!(terms.shadowing.evidence > 3.0 * terms.shadowing.threshold, "{terms:?}");
-    assert_eq!(terms.surface, Surface::Plane, "{terms:?}");
+    assert_eq!(terms.surface(), Surface::Plane, "{terms:?}");
 }
 
 /// The highlight patches go to distinct bright lights, brightest first: two suns far apart get

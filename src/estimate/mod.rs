@@ -17,7 +17,7 @@ use crate::render::{diffuse_basis, specular_basis, AnalysisSphere, Integrator};
 use glam::{Vec3, Vec4};
 use prepare::{PrefilterParams, PreparedPhoto};
 use rayon::prelude::*;
-use robust::{ModelTerms, PhotoCloud, RobustParams, SphereSamples, Surface, EVIDENCE_SIGMAS};
+use robust::{ModelTerms, PhotoCloud, RobustParams, SphereSamples, Surface, SurfaceMode, EVIDENCE_SIGMAS};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -90,10 +90,15 @@ impl EstimatorSettings {
             Speed::Default => (44, 13, 0.004, 1500, 2),
             Speed::Accurate => (80, 21, 0.002, 4000, 3),
         };
+        // The triangle surface needs a sphere that resolves the lobe: on fast's 32 px one it
+        // took m to 0.0144 for 0.05 (tests/estimate.rs, resolution) and rho_d 10 % low on the
+        // sample; fast keeps the plane, and its single profile search.
+        let surface = if speed == Speed::Fast { SurfaceMode::Plane } else { SurfaceMode::Auto };
         let robust = RobustParams {
             final_step,
             max_photo_points: photo_points,
             anchor_starts,
+            surface,
             ..RobustParams::default()
         };
         Self {
@@ -424,7 +429,7 @@ fn robust_search(
         // Diffuse only; refitted with the departures its residuals show.
         let mut terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &lambert, diffuse_fit.theta, EVIDENCE_SIGMAS, prepared)?, params.departures, params.evidence_fraction, params.surface);
         // A diffuse-only sphere's colours vary slowly: its fit keeps the plane.
-        terms.surface = Surface::Plane;
+        terms.surface = Some(Surface::Plane);
         let mut fit = diffuse_fit;
         if terms.any() {
             cloud.set_terms(terms.terms());
@@ -448,9 +453,9 @@ fn robust_search(
     let at_best = SphereSamples::render(integrator, sphere, base_cd, best.roughness, params);
     let theta = Vec4::new(best.diffuse_albedo[0], best.diffuse_albedo[1], best.diffuse_albedo[2], best.specular_albedo);
     let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &at_best, theta, EVIDENCE_SIGMAS, prepared)?, params.departures, params.evidence_fraction, params.surface);
-    if terms.any() || terms.surface != Surface::Plane {
+    if terms.any() || terms.surface() != Surface::Plane {
         cloud.set_terms(terms.terms());
-        cloud.set_surface(terms.surface);
+        cloud.set_surface(terms.surface());
         (fits, chosen) = profile_search(&cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
     }
     timings.insert("departures".into(), ms_since(t));

@@ -222,9 +222,10 @@ pub struct ModelTerms {
     /// Interreflection (colours brighter along rho_d^2 E).
     pub interreflection: TermChoice,
     /// The colour-surface distance of the estimate's fit (`robust.surface`: by default triangles
-    /// where no departure is modelled).
-    #[serde(default)]
-    pub surface: Surface,
+    /// where no departure is modelled); absent in packages written before it was a choice, whose
+    /// fits all used the plane (see [`ModelTerms::surface`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub surface: Option<Surface>,
 }
 
 impl ModelTerms {
@@ -241,12 +242,17 @@ impl ModelTerms {
         };
         let (shadowing, interreflection) = (choose(evidence.0), choose(evidence.1));
         let surface = surface.surface(Terms { shadowing: shadowing.used, interreflection: interreflection.used });
-        Self { mode, shadowing, interreflection, surface }
+        Self { mode, shadowing, interreflection, surface: Some(surface) }
     }
 
     /// The departures the loss forgives.
     pub fn terms(&self) -> Terms {
         Terms { shadowing: self.shadowing.used, interreflection: self.interreflection.used }
+    }
+
+    /// The colour-surface distance of the estimate's fit (the plane where none is recorded).
+    pub fn surface(&self) -> Surface {
+        self.surface.unwrap_or(Surface::Plane)
     }
 
     /// Whether any departure is forgiven.

@@ -17,7 +17,7 @@ use serde::{Deserialize, Deserializer, Serialize};
 use super::{BrdfRecord, Material};
 use crate::chart::{Candidate, ChartReading};
 use crate::error::{Error, Result};
-use crate::estimate::robust::{DepartureMode, ModelTerms};
+use crate::estimate::robust::{DepartureMode, ModelTerms, Surface};
 use crate::estimate::uncertainty::Uncertainty;
 use crate::estimate::{Estimate, EstimatorSettings, Method, Speed};
 use crate::export::ExportedMaterial;
@@ -338,8 +338,11 @@ pub struct TermsSummary {
     pub mode: DepartureMode,
     /// The departures the loss forgave ("shadowing", "interreflection"); empty: none.
     pub used: Vec<String>,
-    /// Why each was used or not.
+    /// Why each was used or not, and which colour-surface distance the fit used.
     pub why: String,
+    /// The colour-surface distance of the estimate's fit (`robust.surface`).
+    #[serde(default)]
+    pub surface: Surface,
 }
 
 impl TermsSummary {
@@ -365,7 +368,12 @@ impl TermsSummary {
             DepartureMode::Never => "never: the plain convex premise (robust.departures = never)".into(),
             DepartureMode::Always => "always: both departures forgiven on every capture (robust.departures = always)".into(),
         };
-        Self { mode: terms.mode, used, why }
+        let surface = match terms.surface() {
+            Surface::Triangles => "the exact distance to the colour surface (triangles)",
+            Surface::Plane => "the distance to the colour surface's tangent planes (plane)",
+        };
+        let why = format!("{why}; the fit measured {surface}");
+        Self { mode: terms.mode, used, why, surface: terms.surface() }
     }
 }
 
@@ -725,7 +733,7 @@ pub struct MesostructureTimings {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimate::robust::TermChoice;
+    use crate::estimate::robust::{SurfaceMode, TermChoice};
 
     fn fixture(name: &str) -> std::path::PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/e7e4339").join(name)
@@ -833,12 +841,15 @@ mod tests {
             mode: DepartureMode::Auto,
             shadowing: TermChoice { used: true, evidence: 0.02, threshold: 0.008 },
             interreflection: TermChoice { used: false, evidence: 0.001, threshold: 0.008 },
+            surface: Some(Surface::Plane),
         };
         let t = TermsSummary::of(&terms);
         assert_eq!(t.used, ["shadowing"]);
         assert!(t.why.contains("shadowing used: evidence 0.0200 above") && t.why.contains("interreflection not used"), "{}", t.why);
-        let never = TermsSummary::of(&ModelTerms::from_evidence((0.5, 0.5), DepartureMode::Never, 0.008));
+        assert!(t.why.ends_with("(plane)") && t.surface == Surface::Plane, "{}", t.why);
+        let never = TermsSummary::of(&ModelTerms::from_evidence((0.5, 0.5), DepartureMode::Never, 0.008, SurfaceMode::Auto));
         assert!(never.used.is_empty() && never.why.starts_with("never"));
+        assert!(never.why.ends_with("(triangles)") && never.surface == Surface::Triangles, "{}", never.why);
     }
 
     #[test]
