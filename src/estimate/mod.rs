@@ -437,26 +437,36 @@ fn robust_search(
         grid.par_iter().map(|&m| SphereSamples::render(integrator, sphere, base_cd, m, params)).collect();
     timings.insert("render".into(), ms_since(t));
     let t = Instant::now();
-    let (mut fits, mut chosen) = profile_search(&cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
+    let (mut fits, mut chosen, vertex_samples) = profile_search(&cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
     timings.insert("grid".into(), ms_since(t));
     // Model only what the scene needs: the departures from the convex premise that the best
     // fit's residuals show are forgiven, and the profile searched again.
     let t = Instant::now();
     let best = fits[chosen];
-    let at_best = SphereSamples::render(integrator, sphere, base_cd, best.roughness, params);
+    // The sphere at the estimate's m was rendered by the search already: the refitted vertex's,
+    // or a grid point's.
+    let rendered;
+    let at_best = match (&vertex_samples, grid.iter().position(|&m| m == best.roughness)) {
+        (Some(v), _) => v,
+        (None, Some(j)) => &grid_samples[j],
+        (None, None) => {
+            rendered = SphereSamples::render(integrator, sphere, base_cd, best.roughness, params);
+            &rendered
+        }
+    };
     let theta = Vec4::new(best.diffuse_albedo[0], best.diffuse_albedo[1], best.diffuse_albedo[2], best.specular_albedo);
-    let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, &at_best, theta, EVIDENCE_SIGMAS, prepared)?, params.departures, params.evidence_fraction);
+    let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, at_best, theta, EVIDENCE_SIGMAS, prepared)?, params.departures, params.evidence_fraction);
     if terms.any() {
         cloud.set_terms(terms.terms());
-        (fits, chosen) = profile_search(&cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
+        (fits, chosen, _) = profile_search(&cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
     }
     timings.insert("departures".into(), ms_since(t));
     Ok((fits, true, chosen, terms))
 }
 
 /// The profile of the loss over the roughness grid, the albedos fitted at each m (starting
-/// from the diffuse fit `d`), and the refitted parabola vertex; returns the fits and the index
-/// of the estimate among them.
+/// from the diffuse fit `d`), and the refitted parabola vertex; returns the fits, the index
+/// of the estimate among them and, when the estimate is the vertex, the sphere rendered there.
 #[allow(clippy::too_many_arguments)]
 fn profile_search(
     cloud: &PhotoCloud,
@@ -467,7 +477,7 @@ fn profile_search(
     sphere: &AnalysisSphere,
     base_cd: &[[f32; 3]],
     params: &RobustParams,
-) -> (Vec<FitSample>, usize) {
+) -> (Vec<FitSample>, usize, Option<SphereSamples>) {
     use search::{fit_albedos, parabola_vertex, scan_starts, AlbedoFit, PatternSearch};
     let pattern = |initial_step: f32| pattern_search(params, initial_step);
     let sample = fit_sample;
@@ -575,6 +585,7 @@ fn profile_search(
     // point's: choosing between them would make m jump.
     let k = (0..fits.len()).min_by(|&a, &b| fits[a].loss.total_cmp(&fits[b].loss)).unwrap_or(0);
     let mut chosen = k;
+    let mut vertex_samples = None;
     if k > 0 && k + 1 < fits.len() {
         let x = [grid[k - 1].ln(), grid[k].ln(), grid[k + 1].ln()];
         let v = parabola_vertex(x, [fits[k - 1].loss, fits[k].loss, fits[k + 1].loss]);
@@ -588,6 +599,7 @@ fn profile_search(
         let f = fit_albedos(cloud, &samples, from, 1.0, &PatternSearch { final_step: params.final_step * 0.25, ..pattern(REFINE_STEP) }, params);
         fits.push(sample(m, &f));
         chosen = fits.len() - 1;
+        vertex_samples = Some(samples);
     }
-    (fits, chosen)
+    (fits, chosen, vertex_samples)
 }

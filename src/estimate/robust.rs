@@ -24,6 +24,7 @@ use crate::render::sphere::patch_normals;
 use glam::{Vec3, Vec4};
 use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use kiddo::SquaredEuclidean;
+use rayon::prelude::*;
 
 /// k-d tree over sqrt-radiance colours, items are u32 indices.
 type KdTree3 = ImmutableKdTree<f32, u32, 3, 16>;
@@ -476,9 +477,10 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
         let tree = ImmutableKdTree::new_from_slice(&dirs);
         (dirs, tree)
     });
-    let mut forward = 0.0f64;
     let wsum: f64 = cloud.weights.iter().map(|&w| w as f64).sum();
-    for (i, p) in cloud.points.iter().enumerate() {
+    // Each photo colour's penalty is computed in parallel and summed in order below (the sum,
+    // and so the loss, is the same whatever the threads).
+    let penalties: Vec<f32> = cloud.points.par_iter().map(|p| {
         // The residual is a soft minimum of the (plane + point) residuals over the nearest
         // sphere colour and its grid neighbours: continuous in theta, so the loss barely moves
         // when the nearest colour changes.
@@ -534,7 +536,10 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
         let r2min = r2s.iter().copied().fold(f32::INFINITY, f32::min);
         let sum: f32 = r2s.iter().filter(|x| x.is_finite()).map(|&x| (-(x - r2min) / t2).exp()).sum();
         let r = (r2min - t2 * sum.max(1.0).ln()).max(0.0).sqrt();
-        let rho = huber(r, params.huber_delta);
+        huber(r, params.huber_delta)
+    }).collect();
+    let mut forward = 0.0f64;
+    for (i, rho) in penalties.into_iter().enumerate() {
         let w = cloud.weights[i] as f64 / wsum;
         forward += w * rho as f64;
     }
@@ -542,12 +547,15 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
     if params.reverse_weight > 0.0 {
         let rev: Vec<usize> = (0..t.len()).filter(|&j| s.reverse[j]).collect();
         let n = rev.len().max(1) as f64;
-        for &j in &rev {
+        let penalties: Vec<f32> = rev.par_iter().map(|&j| {
             let i = cloud.tree.nearest_one::<SquaredEuclidean>(&t[j]).item as usize;
             let e = Vec3::from(t[j]) - Vec3::from(cloud.points[i]);
             let r = e.length() * inv_sigma;
+            huber(r, params.huber_delta)
+        }).collect();
+        for rho in penalties {
             let w = params.reverse_weight as f64 / n;
-            reverse += w * huber(r, params.huber_delta) as f64;
+            reverse += w * rho as f64;
         }
     }
     ((forward + reverse) as f32, forward as f32)

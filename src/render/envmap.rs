@@ -40,6 +40,9 @@ pub struct BrightTexel {
     pub dir: Vec3,
     /// Radiance, linear RGB.
     pub radiance: [f32; 3],
+    /// Solid angle of the texel, sr (computed once: the diffuse convolution of every normal
+    /// reads it).
+    pub solid_angle: f32,
 }
 
 /// The probe split for integration.
@@ -81,6 +84,10 @@ impl Environment {
                     row,
                     dir: direction_of((col as f32 + 0.5) / w as f32, (row as f32 + 0.5) / h as f32, probe.yaw),
                     radiance: probe.image.pixels[i],
+                    solid_angle: {
+                        let v0 = row as f32 / h as f32;
+                        band_solid_angle(v0, v0 + 1.0 / h as f32, 1.0 / w as f32)
+                    },
                 }
             })
             .collect();

@@ -81,8 +81,9 @@ pub struct SpecularPlan<'a> {
     wi_radius: f32,
     level: usize,
     supersample: usize,
-    /// Per-texel (half vector, Schlick parts) of the chosen level when it is not supersampled.
-    texel_h: Vec<(Vec3, f32, f32)>,
+    /// Per-texel sample of the chosen level (direction, half vector, solid angle x radiance,
+    /// Schlick parts) when it is not supersampled: one record per texel, read in visiting order.
+    texels: Vec<Sample>,
     /// Sub-samples of the bright texels: (direction, half vector, solid angle x radiance, fa, fb),
     /// grouped per texel with the texel's half vector and angular radius for culling.
     bright: Vec<BrightGroup>,
@@ -145,13 +146,10 @@ impl Integrator {
                 acc += Vec3::from(level.radiance[i]) * (c * level.solid_angle[i]);
             }
         }
-        let (w, h) = (self.native_cols, self.native_rows);
         for b in &self.env.bright {
             let c = n.dot(b.dir);
             if c > 0.0 {
-                let v0 = b.row as f32 / h as f32;
-                let sa = band_solid_angle(v0, v0 + 1.0 / h as f32, 1.0 / w as f32);
-                acc += Vec3::from(b.radiance) * (c * sa);
+                acc += Vec3::from(b.radiance) * (c * b.solid_angle);
             }
         }
         (acc / PI).to_array()
@@ -172,8 +170,13 @@ impl Integrator {
         let level = self.env.levels.iter().rposition(|l| l.texel_angle <= residual_spacing.min(DIFFUSE_TEXEL_ANGLE)).unwrap_or(0);
         let lv = &self.env.levels[level];
         let supersample = ((lv.texel_angle / residual_spacing).ceil() as usize).clamp(1, MAX_SUPERSAMPLE);
-        let texel_h = if supersample == 1 {
-            lv.dir.iter().map(|&wi| half_and_fresnel(wi)).collect()
+        let texels = if supersample == 1 {
+            (0..lv.dir.len())
+                .map(|i| {
+                    let (h, fa, fb) = half_and_fresnel(lv.dir[i]);
+                    Sample { wi: lv.dir[i], h, power: (Vec3::from(lv.radiance[i]) * lv.solid_angle[i]).to_array(), fa, fb }
+                })
+                .collect()
         } else {
             Vec::new()
         };
@@ -208,7 +211,7 @@ impl Integrator {
             wi_radius: (2.2 * theta_cut).min(PI),
             level,
             supersample,
-            texel_h,
+            texels,
             bright,
         }
     }
@@ -292,8 +295,8 @@ impl SpecularPlan<'_> {
         let mirror = 2.0 * ndv * n - WO;
         if self.supersample == 1 {
             env.for_texels_near(lv, mirror, self.wi_radius, |i| {
-                let (h, fa, fb) = self.texel_h[i];
-                add(&mut rest, self.cos_cut, lv.dir[i], h, Vec3::from(lv.radiance[i]) * lv.solid_angle[i], fa, fb);
+                let s = &self.texels[i];
+                add(&mut rest, self.cos_cut, s.wi, s.h, Vec3::from(s.power), s.fa, s.fb);
             });
         } else {
             let s = self.supersample;
