@@ -140,6 +140,12 @@ impl Environment {
     /// Visits every texel of `level` that may lie within `radius` radians of unit direction
     /// `centre`, passing its index; a conservative superset (caller tests exactly).
     pub fn for_texels_near(&self, level: &Level, centre: Vec3, radius: f32, mut visit: impl FnMut(usize)) {
+        self.for_texel_runs_near(level, centre, radius, |run| run.for_each(&mut visit));
+    }
+
+    /// The texels of [`Environment::for_texels_near`], in the same order, as runs of
+    /// consecutive indices (parts of rows), for loops that handle a run at once.
+    pub fn for_texel_runs_near(&self, level: &Level, centre: Vec3, radius: f32, mut visit: impl FnMut(std::ops::Range<usize>)) {
         let (u, v) = uv_of(centre, self.yaw);
         let theta = PI * v;
         let pad = radius + level.texel_angle;
@@ -147,30 +153,33 @@ impl Environment {
         let t1 = theta + pad;
         let r0 = ((t0.max(0.0) / PI) * level.rows as f32).floor() as usize;
         let r1 = (((t1.min(PI) / PI) * level.rows as f32).ceil() as usize).min(level.rows);
+        let whole_rows = |visit: &mut dyn FnMut(std::ops::Range<usize>)| {
+            for r in r0..r1 {
+                visit(r * level.cols..(r + 1) * level.cols);
+            }
+        };
         // A cap that reaches a pole spans every longitude; otherwise sin(pad) < sin(theta) holds.
         if t0 <= 0.0 || t1 >= PI {
-            for r in r0..r1 {
-                for c in 0..level.cols {
-                    visit(r * level.cols + c);
-                }
-            }
+            whole_rows(&mut visit);
             return;
         }
         let dphi = (pad.sin() / theta.sin()).min(1.0).asin() + level.texel_angle;
         let half_cols = ((dphi / (2.0 * PI)) * level.cols as f32).ceil() as isize + 1;
         if 2 * half_cols + 1 >= level.cols as isize {
-            for r in r0..r1 {
-                for c in 0..level.cols {
-                    visit(r * level.cols + c);
-                }
-            }
+            whole_rows(&mut visit);
             return;
         }
+        let cols = level.cols as isize;
         let cc = (u * level.cols as f32).floor() as isize;
+        // Columns cc - half_cols ..= cc + half_cols, wrapped: at most two runs per row.
+        let first = (cc - half_cols).rem_euclid(cols) as usize;
+        let count = (2 * half_cols + 1) as usize;
+        let (a, b) = if first + count <= level.cols { (first..first + count, 0..0) } else { (first..level.cols, 0..first + count - level.cols) };
         for r in r0..r1 {
-            for dc in -half_cols..=half_cols {
-                let c = (cc + dc).rem_euclid(level.cols as isize) as usize;
-                visit(r * level.cols + c);
+            let row = r * level.cols;
+            visit(row + a.start..row + a.end);
+            if !b.is_empty() {
+                visit(row + b.start..row + b.end);
             }
         }
     }

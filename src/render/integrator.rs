@@ -84,6 +84,9 @@ pub struct SpecularPlan<'a> {
     /// Per-texel sample of the chosen level (direction, half vector, solid angle x radiance,
     /// Schlick parts) when it is not supersampled: one record per texel, read in visiting order.
     texels: Vec<Sample>,
+    /// The same texels' half vectors and directions as separate coordinate arrays, for the
+    /// batched lobe weights ([`TexelAxes`]).
+    axes: TexelAxes,
     /// Sub-samples of the bright texels: (direction, half vector, solid angle x radiance, fa, fb),
     /// grouped per texel with the texel's half vector and angular radius for culling.
     bright: Vec<BrightGroup>,
@@ -211,8 +214,54 @@ impl Integrator {
             wi_radius: (2.2 * theta_cut).min(PI),
             level,
             supersample,
+            axes: TexelAxes::of(&texels),
             texels,
             bright,
+        }
+    }
+}
+
+/// Texels whose lobe weights [`TexelAxes::weights`] computes at once.
+const WEIGHT_BATCH: usize = 64;
+
+/// Half vectors and directions of a level's texels, one array per coordinate.
+#[derive(Clone, Debug, Default)]
+struct TexelAxes {
+    hx: Vec<f32>,
+    hy: Vec<f32>,
+    hz: Vec<f32>,
+    wx: Vec<f32>,
+    wy: Vec<f32>,
+    wz: Vec<f32>,
+}
+
+impl TexelAxes {
+    fn of(texels: &[Sample]) -> Self {
+        Self {
+            hx: texels.iter().map(|s| s.h.x).collect(),
+            hy: texels.iter().map(|s| s.h.y).collect(),
+            hz: texels.iter().map(|s| s.h.z).collect(),
+            wx: texels.iter().map(|s| s.wi.x).collect(),
+            wy: texels.iter().map(|s| s.wi.y).collect(),
+            wz: texels.iter().map(|s| s.wi.z).collect(),
+        }
+    }
+
+    /// `D(n . h) G1(n . wi)` of texels `first..first + out.len()` for normal `n` (0 where
+    /// `n . h <= cos_cut` or the texel is below the horizon of `n`): the weight each texel's
+    /// power gets, computed exactly as texel by texel, without branches. `lobe` is a constant at
+    /// each call, so each lobe gets its own loop.
+    #[inline(always)]
+    fn weights(&self, lobe: Lobe, n: Vec3, first: usize, cos_cut: f32, m: f32, out: &mut [f32]) {
+        let len = out.len();
+        let (hx, hy, hz) = (&self.hx[first..first + len], &self.hy[first..first + len], &self.hz[first..first + len]);
+        let (wx, wy, wz) = (&self.wx[first..first + len], &self.wy[first..first + len], &self.wz[first..first + len]);
+        for k in 0..len {
+            // The same products and sums as Vec3::dot.
+            let ndh = (n.x * hx[k]) + (n.y * hy[k]) + (n.z * hz[k]);
+            let ndl = (n.x * wx[k]) + (n.y * wy[k]) + (n.z * wz[k]);
+            let w = lobe.d(ndh, m) * lobe.g1(ndl, m);
+            out[k] = if ndh > cos_cut && ndl > 0.0 { w } else { 0.0 };
         }
     }
 }
@@ -294,9 +343,27 @@ impl SpecularPlan<'_> {
         let lv: &Level = &env.levels[self.level];
         let mirror = 2.0 * ndv * n - WO;
         if self.supersample == 1 {
-            env.for_texels_near(lv, mirror, self.wi_radius, |i| {
-                let s = &self.texels[i];
-                add(&mut rest, self.cos_cut, s.wi, s.h, Vec3::from(s.power), s.fa, s.fb);
+            // The lobe weights of a run of texels at once (a loop the compiler vectorises),
+            // then added in the texels' order: the same sum as texel by texel.
+            let mut weights = [0.0f32; WEIGHT_BATCH];
+            env.for_texel_runs_near(lv, mirror, self.wi_radius, |run| {
+                let mut i0 = run.start;
+                while i0 < run.end {
+                    let i1 = (i0 + WEIGHT_BATCH).min(run.end);
+                    let w = &mut weights[..i1 - i0];
+                    match self.lobe {
+                        Lobe::Beckmann => self.axes.weights(Lobe::Beckmann, n, i0, self.cos_cut, self.m, w),
+                        Lobe::Ggx => self.axes.weights(Lobe::Ggx, n, i0, self.cos_cut, self.m, w),
+                    }
+                    for (s, &wk) in self.texels[i0..i1].iter().zip(w.iter()) {
+                        if wk != 0.0 {
+                            let power = Vec3::from(s.power);
+                            rest.0 += power * (wk * s.fa);
+                            rest.1 += power * (wk * s.fb);
+                        }
+                    }
+                    i0 = i1;
+                }
             });
         } else {
             let s = self.supersample;
