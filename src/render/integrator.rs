@@ -343,28 +343,7 @@ impl SpecularPlan<'_> {
         let lv: &Level = &env.levels[self.level];
         let mirror = 2.0 * ndv * n - WO;
         if self.supersample == 1 {
-            // The lobe weights of a run of texels at once (a loop the compiler vectorises),
-            // then added in the texels' order: the same sum as texel by texel.
-            let mut weights = [0.0f32; WEIGHT_BATCH];
-            env.for_texel_runs_near(lv, mirror, self.wi_radius, |run| {
-                let mut i0 = run.start;
-                while i0 < run.end {
-                    let i1 = (i0 + WEIGHT_BATCH).min(run.end);
-                    let w = &mut weights[..i1 - i0];
-                    match self.lobe {
-                        Lobe::Beckmann => self.axes.weights(Lobe::Beckmann, n, i0, self.cos_cut, self.m, w),
-                        Lobe::Ggx => self.axes.weights(Lobe::Ggx, n, i0, self.cos_cut, self.m, w),
-                    }
-                    for (s, &wk) in self.texels[i0..i1].iter().zip(w.iter()) {
-                        if wk != 0.0 {
-                            let power = Vec3::from(s.power);
-                            rest.0 += power * (wk * s.fa);
-                            rest.1 += power * (wk * s.fb);
-                        }
-                    }
-                    i0 = i1;
-                }
-            });
+            rest = self.residual_sum(n, mirror);
         } else {
             let s = self.supersample;
             env.for_texels_near(lv, mirror, self.wi_radius, |i| {
@@ -387,9 +366,127 @@ impl SpecularPlan<'_> {
         }
     }
 
+    /// The smooth residual's part of the specular sum at normal `n` (mirror direction `mirror`)
+    /// when the level is not supersampled: the texels near the mirror direction, each
+    /// `power x D(n . h) G1(n . wi) x (fa, fb)`, added in the order they are visited. The lobe
+    /// weights of a run of texels are computed at once (a loop the compiler vectorises), then
+    /// added in the texels' order: the same sum as texel by texel.
+    fn residual_sum(&self, n: Vec3, mirror: Vec3) -> (Vec3, Vec3) {
+        let env = &self.integrator.env;
+        let lv: &Level = &env.levels[self.level];
+        let mut rest = (Vec3::ZERO, Vec3::ZERO);
+        let mut weights = [0.0f32; WEIGHT_BATCH];
+        env.for_texel_runs_near(lv, mirror, self.wi_radius, |run| {
+            let mut i0 = run.start;
+            while i0 < run.end {
+                let i1 = (i0 + WEIGHT_BATCH).min(run.end);
+                let w = &mut weights[..i1 - i0];
+                match self.lobe {
+                    Lobe::Beckmann => self.axes.weights(Lobe::Beckmann, n, i0, self.cos_cut, self.m, w),
+                    Lobe::Ggx => self.axes.weights(Lobe::Ggx, n, i0, self.cos_cut, self.m, w),
+                }
+                for (s, &wk) in self.texels[i0..i1].iter().zip(w.iter()) {
+                    if wk != 0.0 {
+                        let power = Vec3::from(s.power);
+                        rest.0 += power * (wk * s.fa);
+                        rest.1 += power * (wk * s.fb);
+                    }
+                }
+                i0 = i1;
+            }
+        });
+        rest
+    }
+
     /// Full shading basis of normal `n`: the diffuse convolution plus this plan's specular parts.
     pub fn shade(&self, n: Vec3) -> ShadingBasis {
         let (cs_a, cs_b) = self.eval(n);
         ShadingBasis { cd: self.integrator.diffuse(n), cs_a, cs_b }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::RgbImage;
+    use std::path::Path;
+
+    /// A sky brighter towards the zenith, a coloured band and a small sun.
+    fn probe() -> Probe {
+        let (w, h) = (256usize, 128usize);
+        let mut img = RgbImage::new(w, h);
+        for row in 0..h {
+            for col in 0..w {
+                let d = direction_of((col as f32 + 0.5) / w as f32, (row as f32 + 0.5) / h as f32, 0.0);
+                let band = if (col / 16) % 3 == 0 { 0.7 } else { 0.0 };
+                *img.get_mut(col, row) = [0.4 + 0.5 * d.y.max(0.0) + band, 0.5 + 0.3 * d.y.abs(), 0.8 - 0.2 * d.x];
+            }
+        }
+        *img.get_mut(150, 40) = [5e3, 4e3, 3e3];
+        Probe::from_equirect(img, 0.3, Path::new("test")).expect("probe").0
+    }
+
+    /// The batched residual sum against every texel of the level, one by one in f64 (no
+    /// culling): the culling drops nothing the cut keeps, and the sum is the same.
+    #[test]
+    fn residual_sum_agrees_with_every_texel_summed_one_by_one() {
+        let p = probe();
+        for lobe in [Lobe::Beckmann, Lobe::Ggx] {
+            let integ = Integrator::with_lobe(&p, lobe);
+            for m in [0.03f32, 0.08, 0.2] {
+                let plan = integ.specular_plan(m);
+                assert_eq!(plan.supersample, 1, "m = {m}: this test needs a level that is not supersampled");
+                for n in [Vec3::Z, Vec3::new(0.3, -0.4, 0.866), Vec3::new(-0.7, 0.1, 0.5), Vec3::new(0.05, 0.95, 0.3), Vec3::new(0.9, 0.0, 0.2)] {
+                    let n = n.normalize();
+                    let mirror = 2.0 * n.z * n - WO;
+                    let (a, b) = plan.residual_sum(n, mirror);
+                    let (mut ra, mut rb) = ([0f64; 3], [0f64; 3]);
+                    for s in &plan.texels {
+                        let (ndh, ndl) = (n.dot(s.h), n.dot(s.wi));
+                        if ndh <= plan.cos_cut || ndl <= 0.0 {
+                            continue;
+                        }
+                        let w = (lobe.d(ndh, plan.m) * lobe.g1(ndl, plan.m)) as f64;
+                        for k in 0..3 {
+                            ra[k] += s.power[k] as f64 * w * s.fa as f64;
+                            rb[k] += s.power[k] as f64 * w * s.fb as f64;
+                        }
+                    }
+                    // f32 sums of thousands of terms against f64: 1e-4 of the specular part.
+                    for k in 0..3 {
+                        let tol = 1e-4 * (ra[k].abs() + rb[k].abs()) + 1e-9;
+                        assert!((a[k] as f64 - ra[k]).abs() <= tol, "{lobe:?} m={m} n={n}: Cs_A part {} against {}", a[k], ra[k]);
+                        assert!((b[k] as f64 - rb[k]).abs() <= tol, "{lobe:?} m={m} n={n}: Cs_B part {} against {}", b[k], rb[k]);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Every texel within the radius of a direction is in one of the runs, each once; near the
+    /// poles, across the panorama's seam and for radii wider than a row.
+    #[test]
+    fn texel_runs_cover_every_texel_near_a_direction_once() {
+        let p = probe();
+        let env = Environment::new(&p);
+        for level in &env.levels[..3] {
+            for centre in [Vec3::Z, Vec3::new(0.1, 0.99, 0.0), Vec3::new(0.0, -0.98, 0.2), Vec3::new(-0.6, 0.2, -0.77), Vec3::new(0.7, -0.3, 0.65)] {
+                let centre = centre.normalize();
+                for radius in [0.02f32, 0.2, 1.0] {
+                    let mut seen = vec![0u32; level.dir.len()];
+                    env.for_texel_runs_near(level, centre, radius, |run| {
+                        assert!(run.start <= run.end && run.end <= level.dir.len());
+                        assert_eq!(run.start / level.cols, (run.end - 1) / level.cols, "a run stays within a row");
+                        run.for_each(|i| seen[i] += 1);
+                    });
+                    for (i, d) in level.dir.iter().enumerate() {
+                        assert!(seen[i] <= 1, "texel {i} visited {} times", seen[i]);
+                        if d.dot(centre).clamp(-1.0, 1.0).acos() <= radius {
+                            assert_eq!(seen[i], 1, "texel {i} ({d}) within {radius} of {centre} not visited ({} x {})", level.cols, level.rows);
+                        }
+                    }
+                }
+            }
+        }
     }
 }
