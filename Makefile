@@ -47,10 +47,12 @@ fuzz: setup
 
 # Speed against error for each speed setting and both methods: on the 46 independent dev
 # captures per half of the tuned/held-out split (table + target/devset_speed_error.png), and
-# on swatch's own Table 3 renders beside the paper's Table 3.
+# on swatch's own Table 3 renders beside the paper's Table 3; where the time of `swatch estimate`
+# goes, per stage, on a 716x716 capture and a 400x400 dev capture.
 bench: setup
 	$(CARGO) bench --bench devset
 	$(CARGO) bench --bench estimate
+	$(CARGO) bench --bench estimate_stages
 	$(CARGO) bench --bench hdr
 	$(CARGO) bench --bench merge_files
 	$(CARGO) bench --bench process
