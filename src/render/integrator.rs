@@ -81,8 +81,12 @@ pub struct SpecularPlan<'a> {
     wi_radius: f32,
     level: usize,
     supersample: usize,
-    /// Per-texel (half vector, Schlick parts) of the chosen level when it is not supersampled.
-    texel_h: Vec<(Vec3, f32, f32)>,
+    /// Per-texel sample of the chosen level (direction, half vector, solid angle x radiance,
+    /// Schlick parts) when it is not supersampled: one record per texel, read in visiting order.
+    texels: Vec<Sample>,
+    /// The same texels' half vectors and directions as separate coordinate arrays, for the
+    /// batched lobe weights ([`TexelAxes`]).
+    axes: TexelAxes,
     /// Sub-samples of the bright texels: (direction, half vector, solid angle x radiance, fa, fb),
     /// grouped per texel with the texel's half vector and angular radius for culling.
     bright: Vec<BrightGroup>,
@@ -145,13 +149,10 @@ impl Integrator {
                 acc += Vec3::from(level.radiance[i]) * (c * level.solid_angle[i]);
             }
         }
-        let (w, h) = (self.native_cols, self.native_rows);
         for b in &self.env.bright {
             let c = n.dot(b.dir);
             if c > 0.0 {
-                let v0 = b.row as f32 / h as f32;
-                let sa = band_solid_angle(v0, v0 + 1.0 / h as f32, 1.0 / w as f32);
-                acc += Vec3::from(b.radiance) * (c * sa);
+                acc += Vec3::from(b.radiance) * (c * b.solid_angle);
             }
         }
         (acc / PI).to_array()
@@ -172,8 +173,13 @@ impl Integrator {
         let level = self.env.levels.iter().rposition(|l| l.texel_angle <= residual_spacing.min(DIFFUSE_TEXEL_ANGLE)).unwrap_or(0);
         let lv = &self.env.levels[level];
         let supersample = ((lv.texel_angle / residual_spacing).ceil() as usize).clamp(1, MAX_SUPERSAMPLE);
-        let texel_h = if supersample == 1 {
-            lv.dir.iter().map(|&wi| half_and_fresnel(wi)).collect()
+        let texels = if supersample == 1 {
+            (0..lv.dir.len())
+                .map(|i| {
+                    let (h, fa, fb) = half_and_fresnel(lv.dir[i]);
+                    Sample { wi: lv.dir[i], h, power: (Vec3::from(lv.radiance[i]) * lv.solid_angle[i]).to_array(), fa, fb }
+                })
+                .collect()
         } else {
             Vec::new()
         };
@@ -208,8 +214,54 @@ impl Integrator {
             wi_radius: (2.2 * theta_cut).min(PI),
             level,
             supersample,
-            texel_h,
+            axes: TexelAxes::of(&texels),
+            texels,
             bright,
+        }
+    }
+}
+
+/// Texels whose lobe weights [`TexelAxes::weights`] computes at once.
+const WEIGHT_BATCH: usize = 64;
+
+/// Half vectors and directions of a level's texels, one array per coordinate.
+#[derive(Clone, Debug, Default)]
+struct TexelAxes {
+    hx: Vec<f32>,
+    hy: Vec<f32>,
+    hz: Vec<f32>,
+    wx: Vec<f32>,
+    wy: Vec<f32>,
+    wz: Vec<f32>,
+}
+
+impl TexelAxes {
+    fn of(texels: &[Sample]) -> Self {
+        Self {
+            hx: texels.iter().map(|s| s.h.x).collect(),
+            hy: texels.iter().map(|s| s.h.y).collect(),
+            hz: texels.iter().map(|s| s.h.z).collect(),
+            wx: texels.iter().map(|s| s.wi.x).collect(),
+            wy: texels.iter().map(|s| s.wi.y).collect(),
+            wz: texels.iter().map(|s| s.wi.z).collect(),
+        }
+    }
+
+    /// `D(n . h) G1(n . wi)` of texels `first..first + out.len()` for normal `n` (0 where
+    /// `n . h <= cos_cut` or the texel is below the horizon of `n`): the weight each texel's
+    /// power gets, computed exactly as texel by texel, without branches. `lobe` is a constant at
+    /// each call, so each lobe gets its own loop.
+    #[inline(always)]
+    fn weights(&self, lobe: Lobe, n: Vec3, first: usize, cos_cut: f32, m: f32, out: &mut [f32]) {
+        let len = out.len();
+        let (hx, hy, hz) = (&self.hx[first..first + len], &self.hy[first..first + len], &self.hz[first..first + len]);
+        let (wx, wy, wz) = (&self.wx[first..first + len], &self.wy[first..first + len], &self.wz[first..first + len]);
+        for k in 0..len {
+            // The same products and sums as Vec3::dot.
+            let ndh = (n.x * hx[k]) + (n.y * hy[k]) + (n.z * hz[k]);
+            let ndl = (n.x * wx[k]) + (n.y * wy[k]) + (n.z * wz[k]);
+            let w = lobe.d(ndh, m) * lobe.g1(ndl, m);
+            out[k] = if ndh > cos_cut && ndl > 0.0 { w } else { 0.0 };
         }
     }
 }
@@ -291,10 +343,7 @@ impl SpecularPlan<'_> {
         let lv: &Level = &env.levels[self.level];
         let mirror = 2.0 * ndv * n - WO;
         if self.supersample == 1 {
-            env.for_texels_near(lv, mirror, self.wi_radius, |i| {
-                let (h, fa, fb) = self.texel_h[i];
-                add(&mut rest, self.cos_cut, lv.dir[i], h, Vec3::from(lv.radiance[i]) * lv.solid_angle[i], fa, fb);
-            });
+            rest = self.residual_sum(n, mirror);
         } else {
             let s = self.supersample;
             env.for_texels_near(lv, mirror, self.wi_radius, |i| {
@@ -317,9 +366,127 @@ impl SpecularPlan<'_> {
         }
     }
 
+    /// The smooth residual's part of the specular sum at normal `n` (mirror direction `mirror`)
+    /// when the level is not supersampled: the texels near the mirror direction, each
+    /// `power x D(n . h) G1(n . wi) x (fa, fb)`, added in the order they are visited. The lobe
+    /// weights of a run of texels are computed at once (a loop the compiler vectorises), then
+    /// added in the texels' order: the same sum as texel by texel.
+    fn residual_sum(&self, n: Vec3, mirror: Vec3) -> (Vec3, Vec3) {
+        let env = &self.integrator.env;
+        let lv: &Level = &env.levels[self.level];
+        let mut rest = (Vec3::ZERO, Vec3::ZERO);
+        let mut weights = [0.0f32; WEIGHT_BATCH];
+        env.for_texel_runs_near(lv, mirror, self.wi_radius, |run| {
+            let mut i0 = run.start;
+            while i0 < run.end {
+                let i1 = (i0 + WEIGHT_BATCH).min(run.end);
+                let w = &mut weights[..i1 - i0];
+                match self.lobe {
+                    Lobe::Beckmann => self.axes.weights(Lobe::Beckmann, n, i0, self.cos_cut, self.m, w),
+                    Lobe::Ggx => self.axes.weights(Lobe::Ggx, n, i0, self.cos_cut, self.m, w),
+                }
+                for (s, &wk) in self.texels[i0..i1].iter().zip(w.iter()) {
+                    if wk != 0.0 {
+                        let power = Vec3::from(s.power);
+                        rest.0 += power * (wk * s.fa);
+                        rest.1 += power * (wk * s.fb);
+                    }
+                }
+                i0 = i1;
+            }
+        });
+        rest
+    }
+
     /// Full shading basis of normal `n`: the diffuse convolution plus this plan's specular parts.
     pub fn shade(&self, n: Vec3) -> ShadingBasis {
         let (cs_a, cs_b) = self.eval(n);
         ShadingBasis { cd: self.integrator.diffuse(n), cs_a, cs_b }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::RgbImage;
+    use std::path::Path;
+
+    /// A sky brighter towards the zenith, a coloured band and a small sun.
+    fn probe() -> Probe {
+        let (w, h) = (256usize, 128usize);
+        let mut img = RgbImage::new(w, h);
+        for row in 0..h {
+            for col in 0..w {
+                let d = direction_of((col as f32 + 0.5) / w as f32, (row as f32 + 0.5) / h as f32, 0.0);
+                let band = if (col / 16) % 3 == 0 { 0.7 } else { 0.0 };
+                *img.get_mut(col, row) = [0.4 + 0.5 * d.y.max(0.0) + band, 0.5 + 0.3 * d.y.abs(), 0.8 - 0.2 * d.x];
+            }
+        }
+        *img.get_mut(150, 40) = [5e3, 4e3, 3e3];
+        Probe::from_equirect(img, 0.3, Path::new("test")).expect("probe").0
+    }
+
+    /// The batched residual sum against every texel of the level, one by one in f64 (no
+    /// culling): the culling drops nothing the cut keeps, and the sum is the same.
+    #[test]
+    fn residual_sum_agrees_with_every_texel_summed_one_by_one() {
+        let p = probe();
+        for lobe in [Lobe::Beckmann, Lobe::Ggx] {
+            let integ = Integrator::with_lobe(&p, lobe);
+            for m in [0.03f32, 0.08, 0.2] {
+                let plan = integ.specular_plan(m);
+                assert_eq!(plan.supersample, 1, "m = {m}: this test needs a level that is not supersampled");
+                for n in [Vec3::Z, Vec3::new(0.3, -0.4, 0.866), Vec3::new(-0.7, 0.1, 0.5), Vec3::new(0.05, 0.95, 0.3), Vec3::new(0.9, 0.0, 0.2)] {
+                    let n = n.normalize();
+                    let mirror = 2.0 * n.z * n - WO;
+                    let (a, b) = plan.residual_sum(n, mirror);
+                    let (mut ra, mut rb) = ([0f64; 3], [0f64; 3]);
+                    for s in &plan.texels {
+                        let (ndh, ndl) = (n.dot(s.h), n.dot(s.wi));
+                        if ndh <= plan.cos_cut || ndl <= 0.0 {
+                            continue;
+                        }
+                        let w = (lobe.d(ndh, plan.m) * lobe.g1(ndl, plan.m)) as f64;
+                        for k in 0..3 {
+                            ra[k] += s.power[k] as f64 * w * s.fa as f64;
+                            rb[k] += s.power[k] as f64 * w * s.fb as f64;
+                        }
+                    }
+                    // f32 sums of thousands of terms against f64: 1e-4 of the specular part.
+                    for k in 0..3 {
+                        let tol = 1e-4 * (ra[k].abs() + rb[k].abs()) + 1e-9;
+                        assert!((a[k] as f64 - ra[k]).abs() <= tol, "{lobe:?} m={m} n={n}: Cs_A part {} against {}", a[k], ra[k]);
+                        assert!((b[k] as f64 - rb[k]).abs() <= tol, "{lobe:?} m={m} n={n}: Cs_B part {} against {}", b[k], rb[k]);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Every texel within the radius of a direction is in one of the runs, each once; near the
+    /// poles, across the panorama's seam and for radii wider than a row.
+    #[test]
+    fn texel_runs_cover_every_texel_near_a_direction_once() {
+        let p = probe();
+        let env = Environment::new(&p);
+        for level in &env.levels[..3] {
+            for centre in [Vec3::Z, Vec3::new(0.1, 0.99, 0.0), Vec3::new(0.0, -0.98, 0.2), Vec3::new(-0.6, 0.2, -0.77), Vec3::new(0.7, -0.3, 0.65)] {
+                let centre = centre.normalize();
+                for radius in [0.02f32, 0.2, 1.0] {
+                    let mut seen = vec![0u32; level.dir.len()];
+                    env.for_texel_runs_near(level, centre, radius, |run| {
+                        assert!(run.start <= run.end && run.end <= level.dir.len());
+                        assert_eq!(run.start / level.cols, (run.end - 1) / level.cols, "a run stays within a row");
+                        run.for_each(|i| seen[i] += 1);
+                    });
+                    for (i, d) in level.dir.iter().enumerate() {
+                        assert!(seen[i] <= 1, "texel {i} visited {} times", seen[i]);
+                        if d.dot(centre).clamp(-1.0, 1.0).acos() <= radius {
+                            assert_eq!(seen[i], 1, "texel {i} ({d}) within {radius} of {centre} not visited ({} x {})", level.cols, level.rows);
+                        }
+                    }
+                }
+            }
+        }
     }
 }
