@@ -132,12 +132,12 @@ fn a_matte_exemplar_skips_the_specular_search_and_says_so() {
 /// conventions.md model with interreflections, self-shadowing, Monte Carlo and shot noise,
 /// split once into a tuned half (devset and the even devset2 draws) and a held-out half (the
 /// odd draws, never looked at while tuning). Default setting, and the accurate one beside it.
-/// Measured (this commit): RMSE rho_d / rho_s / m 0.0142 / 0.0255 / 0.0394 over all 46, m
-/// within 20 % on 39 %; tuned half 0.0172 / 0.0276 / 0.0480, held-out 0.0077 / 0.0219 /
-/// 0.0195; the 90 % intervals hold the truth on 83 % (tuned 86 %, held-out 78 %). The issue's
-/// targets (0.006 / 0.004 / 0.008, 85 % within 20 %) are not met. The accurate setting's RMSE
-/// is 0.0174 / 0.0279 / 0.0450, worse than the default's, and on 16 captures its m is neither
-/// within 5 % of the default's nor closer to the truth (the profile has several shallow basins;
+/// Measured (session 7): RMSE rho_d / rho_s / m 0.0146 / 0.0181 / 0.0270 over all 46, m
+/// within 20 % on 50 %; tuned half 0.0180 / 0.0193 / 0.0298, held-out 0.0067 / 0.0159 /
+/// 0.0220; the 90 % intervals hold the truth on 91 %. The issue's targets (0.006 / 0.004 /
+/// 0.008, 85 % within 20 %) are not met. The accurate setting's RMSE is 0.0136 / 0.0207 /
+/// 0.0261 (rho_s 1.14x the default's), and on 17 captures its m is neither within 5 % of the
+/// default's nor closer to the truth (the profile has several shallow basins;
 /// the issue asks for none): these are regression guards at the measured level, not the goal.
 #[test]
 fn dev_captures_errors_coverage_and_settings_agree() {
@@ -199,15 +199,15 @@ fn dev_captures_errors_coverage_and_settings_agree() {
 /// the default's intervals hold the truth.
 type DevRow = (String, swatch::devset::Half, Brdf, Brdf, Brdf, bool);
 
-/// RMSE bounds (rho_d, rho_s, m) over all 46 dev captures, default setting (measured 0.0142,
-/// 0.0255, 0.0394, with about 25 % margin).
-const BOUND_ALL: [f32; 3] = [0.018, 0.032, 0.05];
-/// Share of dev captures whose m is within 20 % of the truth, at least (measured 39 %).
-const BOUND_WITHIN_20: f32 = 0.33;
-/// Captures on which the accurate setting's m may disagree with the default's (measured 16).
+/// RMSE bounds (rho_d, rho_s, m) over all 46 dev captures, default setting (measured 0.0146,
+/// 0.0181, 0.0270, with about 25 % margin).
+const BOUND_ALL: [f32; 3] = [0.018, 0.023, 0.034];
+/// Share of dev captures whose m is within 20 % of the truth, at least (measured 50 %).
+const BOUND_WITHIN_20: f32 = 0.42;
+/// Captures on which the accurate setting's m may disagree with the default's (measured 17).
 const MAX_SETTING_DISAGREEMENTS: usize = 20;
-/// The accurate setting's RMSE against the default's, at most (measured up to 1.23).
-const ACCURATE_RMSE_RATIO: f32 = 1.35;
+/// The accurate setting's RMSE against the default's, at most (measured up to 1.14).
+const ACCURATE_RMSE_RATIO: f32 = 1.3;
 
 /// The whole Table 3 parameter grid under park_repaired (sun behind the photographer's right
 /// shoulder), 320 px ellipsoid. The paper's own errors on its grid (Table 3): mean max-channel
