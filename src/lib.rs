@@ -39,3 +39,18 @@ pub mod slurm;
 pub mod cli;
 
 pub use error::{Error, Result};
+
+/// Helpers shared by the unit tests of several modules.
+#[cfg(test)]
+pub(crate) mod test_support {
+    use std::path::PathBuf;
+
+    /// An empty folder `swatch-MODULE-NAME-PID` in the system's temporary folder (emptied when
+    /// an earlier run of the same process id left it behind).
+    pub fn scratch_dir(module: &str, name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("swatch-{module}-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+}
