@@ -95,11 +95,16 @@ fn settings_for(method: Method, speed: Speed, overrides: &[(String, serde_json::
 
 /// Loss of the robust fit at the truth (albedos as true and refitted at the true m) against
 /// the loss at the estimate: a lower loss at the estimate means the loss, not the search, errs.
-fn diagnose(cap: &devset::DevCapture, integ: &Integrator, s: &EstimatorSettings, est: &Brdf) {
+fn diagnose(cap: &devset::DevCapture, integ: &Integrator, s: &EstimatorSettings, est: &Brdf, terms: Option<&swatch::estimate::robust::ModelTerms>) {
     use swatch::estimate::robust::{loss_at, PhotoCloud, SphereSamples};
     use swatch::estimate::search::{fit_albedos, PatternSearch};
     let Ok(prepared) = swatch::estimate::prepare::prepare(&cap.photo, &cap.mask, &s.prefilter, &cap.dir) else { return };
-    let cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, s.robust.max_photo_points);
+    let mut cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, s.robust.max_photo_points);
+    // The same loss as the estimate's final fit: its departures and its colour surface.
+    if let Some(t) = terms {
+        cloud.set_terms(t.terms());
+        cloud.set_surface(t.surface());
+    }
     let sphere = swatch::render::AnalysisSphere::new(s.sphere_diameter);
     let cd = swatch::render::diffuse_basis(integ, &sphere.normals);
     let theta = |b: &Brdf| glam::Vec4::new(b.diffuse_albedo[0], b.diffuse_albedo[1], b.diffuse_albedo[2], b.specular_albedo);
@@ -115,6 +120,31 @@ fn diagnose(cap: &devset::DevCapture, integ: &Integrator, s: &EstimatorSettings,
         lt.0, lt.1, refit.loss, r.x, r.y, r.z, r.w,
         le.0, le.1, if le.0 < refit.loss { "loss biased" } else { "search failure" }
     );
+    // Which pixels make the difference: the forward term over bands of the photo's pixels by
+    // brightness (brightest first), each weighted by its share of the pixels.
+    let mut by_luminance: Vec<[f32; 3]> = prepared.pixels.clone();
+    by_luminance.sort_by(|a, b| swatch::image::luminance(*b).total_cmp(&swatch::image::luminance(*a)));
+    let forward_only = swatch::estimate::robust::RobustParams { reverse_weight: 0.0, ..s.robust.clone() };
+    let n = by_luminance.len();
+    let mut line = String::from("    forward term by brightness band (truth / truth m refit / estimate):");
+    for (lo, hi) in [(0.0, 0.005), (0.005, 0.02), (0.02, 0.1), (0.1, 0.5), (0.5, 1.0)] {
+        let (a, b) = ((lo * n as f32) as usize, ((hi * n as f32) as usize).min(n));
+        if b <= a {
+            continue;
+        }
+        let mut band = PhotoCloud::new(&by_luminance[a..b], prepared.raw_noise_sqrt, s.robust.max_photo_points);
+        if let Some(t) = terms {
+            band.set_terms(t.terms());
+            band.set_surface(t.surface());
+        }
+        let w = (b - a) as f32 / n as f32;
+        let f = |samples: &SphereSamples, th: glam::Vec4| loss_at(&band, samples, th, &forward_only).1 * w;
+        line += &format!(
+            " top {:.1}-{:.1} %: {:.4} / {:.4} / {:.4};",
+            lo * 100.0, hi * 100.0, f(&at_truth, theta(&cap.truth)), f(&at_truth, r), f(&at_est, theta(est))
+        );
+    }
+    println!("{line}");
 }
 
 /// Relative rise of the profile loss above its minimum at roughness `m` (piecewise linear in
@@ -219,7 +249,7 @@ fn main() {
                         coverage[si].push((cap.half, inside, rise));
                     }
                     if args.diagnose {
-                        diagnose(&cap, &integ, &s, &est.brdf);
+                        diagnose(&cap, &integ, &s, &est.brdf, est.model_terms.as_ref());
                     }
                     results[si].push((b, t, cap.half, ms));
                 }
