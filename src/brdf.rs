@@ -21,13 +21,14 @@ pub const MODEL_LOBE: Lobe = Lobe::Beckmann;
 /// cos^-4(theta_cut) (1 for sharp lobes, 4.4 at m = 0.3).
 pub const BECKMANN_CUT: f32 = 3.5;
 
-/// GGX lobes are cut where tan(theta_h) = `GGX_CUT * m` (alpha = m). GGX's tail falls only as
-/// tan^-4, so a cut at 5e-6 of the peak, like Beckmann's, would reach 21 alpha and cost
-/// (21 / 3.5)^2 = 36 times Beckmann's texels. The projected area left outside the cut is
-/// exactly `1 / (1 + GGX_CUT^2)` = 0.5 % whatever alpha is, and D there is
+/// GGX lobes' core ends where tan(theta_h) = `GGX_CUT * m` (alpha = m): bright texels nearer
+/// than that are sub-sampled, farther ones taken as one sample each. GGX's tail falls only as
+/// tan^-4 and is never cut: the integrator adds the residual beyond the core too, at texels
+/// coarser the farther they lie (`render::integrator::TAIL_SPACING`). The projected area outside
+/// the core is exactly `1 / (1 + GGX_CUT^2)` = 0.5 % whatever alpha is, and D there is
 /// `(1 + tan^2)^2 / (1 + GGX_CUT^2)^2` of its peak: 3e-5 for sharp lobes, 9e-3 at m = 0.3,
-/// where the cut lies 77 degrees from the normal (measured in `tests/lobe.rs`; the integrator
-/// against brute force over every texel, tail included, in `tests/render.rs`).
+/// 77 degrees from the normal (measured in `tests/lobe.rs`; the integrator against brute force
+/// over every texel, tail included, in `tests/render.rs` and `render::integrator`'s tests).
 pub const GGX_CUT: f32 = 14.0;
 
 /// A microfacet normal distribution with its Smith masking term; `m` is its roughness
@@ -99,8 +100,9 @@ impl Lobe {
         }
     }
 
-    /// tan(theta_h) beyond which this lobe is treated as zero by the integrator (dimensionless;
-    /// see [`BECKMANN_CUT`], [`GGX_CUT`]).
+    /// tan(theta_h) beyond which the integrator treats this lobe as zero (dimensionless; see
+    /// [`BECKMANN_CUT`]), or, for a heavy tail ([`Lobe::heavy_tail`]), beyond which it takes
+    /// each bright texel as one sample ([`GGX_CUT`]).
     #[inline]
     pub fn cut_tan(self, m: f32) -> f32 {
         let m = m.max(MIN_ROUGHNESS);
@@ -126,7 +128,8 @@ impl Lobe {
     /// Whether a bright light beyond [`Lobe::cut_tan`] still adds to the radiance: GGX's tail
     /// falls only as tan^-4 (a sun 1e4 times the sky adds about 1 % to a normal 60 degrees
     /// from its highlight at m = 0.05), Beckmann's as exp(-tan^2 / m^2). The integrator then
-    /// adds the bright texels beyond the cut, one sample per texel.
+    /// adds the bright texels beyond the cut, one sample per texel, and the residual over the
+    /// whole hemisphere, band by band.
     #[inline]
     pub fn heavy_tail(self) -> bool {
         matches!(self, Lobe::Ggx)

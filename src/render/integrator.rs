@@ -6,7 +6,10 @@
 //! than a texel; the smooth residual at the coarsest pyramid level that still resolves the
 //! lobe. Each sample's weight is the BRDF times the cosine times its solid angle. The
 //! microfacet lobe (D, G1 and how far it reaches) is the integrator's [`Lobe`]; when its tail
-//! is heavy (GGX) the bright texels beyond the cut are added too, one sample each.
+//! is heavy (GGX) the bright texels beyond the cut are added too, one sample each, and the
+//! residual is integrated over the whole hemisphere, band by band ([`TAIL_SPACING`]): texels
+//! coarser the farther their half vector lies from the normal, the core at the level that
+//! resolves the lobe.
 
 use super::envmap::{band_solid_angle, Environment, Level};
 use crate::brdf::{schlick_parts, Lobe, MODEL_LOBE};
@@ -18,13 +21,21 @@ use std::f32::consts::PI;
 /// slope (`Lobe::core_slope`, m for Beckmann: about 3 samples per lobe standard deviation,
 /// which is sqrt(2) m in incident direction).
 pub const SAMPLE_SPACING: f32 = 0.5;
-/// Texel width for the smooth residual, as a fraction of m (about 1.4 samples per standard
-/// deviation: enough for a band-limited integrand, checked against brute force in the tests).
+/// Texel width for the smooth residual, as a fraction of the lobe's core slope
+/// (`Lobe::core_slope`: m for Beckmann, about 1.4 samples per standard deviation: enough for a
+/// band-limited integrand, checked against brute force in the tests).
 pub const RESIDUAL_SPACING: f32 = 1.0;
 /// Upper bound on per-axis supersampling of one texel.
 pub const MAX_SUPERSAMPLE: usize = 16;
 /// The diffuse convolution uses the coarsest level whose texels are at most this wide, radians.
 pub const DIFFUSE_TEXEL_ANGLE: f32 = 0.1;
+/// Heavy-tailed lobes (GGX): a residual texel is taken as one sample when its width in
+/// half-vector angle (its width in incident direction, radians, over `2 wi . h`) is at most this
+/// fraction of its half vector's angle from the normal; otherwise its four texels of the next
+/// finer level are, down to the level that resolves the core. Where `D ~ tan^-4` (beyond a few
+/// alpha) one sample at the centre of such a texel is off by at most (2/3) x 0.25^2 = 4 % of
+/// its weight (the midpoint rule on `theta^-4`), in a tail that holds 1 / (1 + 16) of the lobe.
+pub const TAIL_SPACING: f32 = 0.25;
 
 const WO: Vec3 = Vec3::Z;
 
@@ -90,6 +101,34 @@ pub struct SpecularPlan<'a> {
     /// Sub-samples of the bright texels: (direction, half vector, solid angle x radiance, fa, fb),
     /// grouped per texel with the texel's half vector and angular radius for culling.
     bright: Vec<BrightGroup>,
+    /// The residual of a heavy-tailed lobe, band by band over the whole hemisphere (`None` for
+    /// Beckmann, whose residual is cut at `cos_cut` and summed at `level`).
+    tail: Option<TailPlan>,
+}
+
+/// The residual pyramid from the plan's level (index 0 here) up to the coarsest level no wider
+/// than [`DIFFUSE_TEXEL_ANGLE`], each texel with what deciding between it and its four finer
+/// texels needs. Level `k` here is the environment's level `plan.level + k`, whose texel
+/// `(c, r)` is the box filter of texels `(2c..2c+2, 2r..2r+2)` of level `k - 1`.
+#[derive(Clone, Debug)]
+struct TailPlan {
+    levels: Vec<TailLevel>,
+    /// The coarsest level's texels as coordinate arrays, for its batched lobe weights (every
+    /// texel of it is visited for each normal).
+    top_axes: TexelAxes,
+}
+
+#[derive(Clone, Debug)]
+struct TailLevel {
+    cols: usize,
+    /// Each texel as one sample at its centre.
+    texels: Vec<Sample>,
+    /// Per texel: the texel is one sample for normals with `n . h <= accept_cos` (its half
+    /// vector at least `half-vector width / TAIL_SPACING` from the normal).
+    accept_cos: Vec<f32>,
+    /// Sine of the texel's angular radius (half its diagonal): its whole area is below the
+    /// horizon of `n` when `n . wi < -sin_radius`.
+    sin_radius: f32,
 }
 
 #[derive(Clone, Debug)]
@@ -165,7 +204,7 @@ impl Integrator {
         let theta_cut = lobe.cut_tan(m).atan();
         let core = lobe.core_slope(m);
         let spacing = SAMPLE_SPACING * core;
-        let residual_spacing = RESIDUAL_SPACING * m;
+        let residual_spacing = RESIDUAL_SPACING * core;
         // Coarsest residual level whose texels resolve the lobe; supersample when even the
         // native level is too coarse.
         // Never coarser than the diffuse level: wide lobes reach the horizon, where coarse texels
@@ -173,7 +212,8 @@ impl Integrator {
         let level = self.env.levels.iter().rposition(|l| l.texel_angle <= residual_spacing.min(DIFFUSE_TEXEL_ANGLE)).unwrap_or(0);
         let lv = &self.env.levels[level];
         let supersample = ((lv.texel_angle / residual_spacing).ceil() as usize).clamp(1, MAX_SUPERSAMPLE);
-        let texels = if supersample == 1 {
+        let tail = lobe.heavy_tail().then(|| self.tail_plan(level));
+        let texels = if supersample == 1 && tail.is_none() {
             (0..lv.dir.len())
                 .map(|i| {
                     let (h, fa, fb) = half_and_fresnel(lv.dir[i]);
@@ -217,7 +257,32 @@ impl Integrator {
             axes: TexelAxes::of(&texels),
             texels,
             bright,
+            tail,
         }
+    }
+
+    /// The residual pyramid from level `finest` up to the coarsest level no wider than
+    /// [`DIFFUSE_TEXEL_ANGLE`] (at least `finest`), prepared for [`SpecularPlan::tail_sum`].
+    fn tail_plan(&self, finest: usize) -> TailPlan {
+        let top = self.env.levels.iter().rposition(|l| l.texel_angle <= DIFFUSE_TEXEL_ANGLE).unwrap_or(0).max(finest);
+        let levels: Vec<TailLevel> = self.env.levels[finest..=top]
+            .iter()
+            .map(|lv| {
+                let mut texels = Vec::with_capacity(lv.dir.len());
+                let mut accept_cos = Vec::with_capacity(lv.dir.len());
+                for i in 0..lv.dir.len() {
+                    let (h, fa, fb) = half_and_fresnel(lv.dir[i]);
+                    texels.push(Sample { wi: lv.dir[i], h, power: (Vec3::from(lv.radiance[i]) * lv.solid_angle[i]).to_array(), fa, fb });
+                    // |dh| <= |dwi| / (2 wi . h) for h = normalize(wi + wo).
+                    let width_h = lv.texel_angle / (2.0 * lv.dir[i].dot(h)).max(1e-3);
+                    accept_cos.push((width_h / TAIL_SPACING).min(PI).cos());
+                }
+                let sin_radius = (lv.texel_angle * std::f32::consts::FRAC_1_SQRT_2).min(0.5 * PI).sin();
+                TailLevel { cols: lv.cols, texels, accept_cos, sin_radius }
+            })
+            .collect();
+        let top_axes = levels.last().map(|l| TexelAxes::of(&l.texels)).unwrap_or_default();
+        TailPlan { levels, top_axes }
     }
 }
 
@@ -342,7 +407,9 @@ impl SpecularPlan<'_> {
         let env = &self.integrator.env;
         let lv: &Level = &env.levels[self.level];
         let mirror = 2.0 * ndv * n - WO;
-        if self.supersample == 1 {
+        if let Some(tail) = &self.tail {
+            rest = self.tail_sum(tail, n);
+        } else if self.supersample == 1 {
             rest = self.residual_sum(n, mirror);
         } else {
             let s = self.supersample;
@@ -398,6 +465,74 @@ impl SpecularPlan<'_> {
         rest
     }
 
+    /// The residual's part of the specular sum at normal `n` for a heavy-tailed lobe, over every
+    /// texel above the horizon of `n`: from the coarsest level of `tail` down, each texel is one
+    /// sample `power x D(n . h) G1(n . wi) x (fa, fb)` where its half vector lies far enough from
+    /// `n` ([`TAIL_SPACING`]), else its four finer texels are visited; at the plan's level a
+    /// texel that is still too near is split into `supersample^2` sub-samples. Each part of the
+    /// sphere is counted once (the levels are exact box filters of one another).
+    fn tail_sum(&self, tail: &TailPlan, n: Vec3) -> (Vec3, Vec3) {
+        let mut rest = (Vec3::ZERO, Vec3::ZERO);
+        let k_top = tail.levels.len() - 1;
+        let count = tail.levels[k_top].texels.len();
+        let mut weights = [0.0f32; WEIGHT_BATCH];
+        let mut i0 = 0;
+        while i0 < count {
+            let i1 = (i0 + WEIGHT_BATCH).min(count);
+            let w = &mut weights[..i1 - i0];
+            match self.lobe {
+                Lobe::Beckmann => tail.top_axes.weights(Lobe::Beckmann, n, i0, 0.0, self.m, w),
+                Lobe::Ggx => tail.top_axes.weights(Lobe::Ggx, n, i0, 0.0, self.m, w),
+            }
+            for (i, &wk) in (i0..i1).zip(w.iter()) {
+                self.tail_visit(tail, k_top, i, n, Some(wk), &mut rest);
+            }
+            i0 = i1;
+        }
+        rest
+    }
+
+    /// Adds texel `i` of level `k` of `tail` (or its finer texels) to `acc`, for normal `n`;
+    /// `weight` is the texel's `D(n . h) G1(n . wi)` when already computed.
+    fn tail_visit(&self, tail: &TailPlan, k: usize, i: usize, n: Vec3, weight: Option<f32>, acc: &mut (Vec3, Vec3)) {
+        let tl = &tail.levels[k];
+        let s = &tl.texels[i];
+        if s.power == [0.0; 3] {
+            // The probe is non-negative: the finer texels of a black texel are black.
+            return;
+        }
+        let ndl = n.dot(s.wi);
+        if ndl < -tl.sin_radius {
+            return;
+        }
+        let ndh = n.dot(s.h);
+        // The lobe weight, 0 where n . h <= 0 or n . wi <= 0 (as `TexelAxes::weights`).
+        let lobe_weight = |ndh: f32, ndl: f32| if ndh > 0.0 && ndl > 0.0 { self.lobe.d(ndh, self.m) * self.lobe.g1(ndl, self.m) } else { 0.0 };
+        let add = |acc: &mut (Vec3, Vec3), w: f32, power: Vec3, fa: f32, fb: f32| {
+            if w != 0.0 {
+                acc.0 += power * (w * fa);
+                acc.1 += power * (w * fb);
+            }
+        };
+        if ndh <= tl.accept_cos[i] || (k == 0 && self.supersample == 1) {
+            add(acc, weight.unwrap_or_else(|| lobe_weight(ndh, ndl)), Vec3::from(s.power), s.fa, s.fb);
+        } else if k == 0 {
+            let env = &self.integrator.env;
+            let lv = &env.levels[self.level];
+            let l = Vec3::from(lv.radiance[i]);
+            for (wi, sa) in sub_samples(i % lv.cols, i / lv.cols, lv.cols, lv.rows, self.supersample, env.yaw) {
+                let (h, fa, fb) = half_and_fresnel(wi);
+                add(acc, lobe_weight(n.dot(h), n.dot(wi)), l * sa, fa, fb);
+            }
+        } else {
+            let (c, r) = (i % tl.cols, i / tl.cols);
+            let fine = tail.levels[k - 1].cols;
+            for j in [(2 * r) * fine + 2 * c, (2 * r) * fine + 2 * c + 1, (2 * r + 1) * fine + 2 * c, (2 * r + 1) * fine + 2 * c + 1] {
+                self.tail_visit(tail, k - 1, j, n, None, acc);
+            }
+        }
+    }
+
     /// Full shading basis of normal `n`: the diffuse convolution plus this plan's specular parts.
     pub fn shade(&self, n: Vec3) -> ShadingBasis {
         let (cs_a, cs_b) = self.eval(n);
@@ -427,11 +562,13 @@ mod tests {
     }
 
     /// The batched residual sum against every texel of the level, one by one in f64 (no
-    /// culling): the culling drops nothing the cut keeps, and the sum is the same.
+    /// culling): the culling drops nothing the cut keeps, and the sum is the same. (A
+    /// heavy-tailed lobe's residual is the banded [`SpecularPlan::tail_sum`] instead, tested
+    /// against brute force in `tail_sum_matches_brute_force_over_the_native_probe`.)
     #[test]
     fn residual_sum_agrees_with_every_texel_summed_one_by_one() {
         let p = probe();
-        for lobe in [Lobe::Beckmann, Lobe::Ggx] {
+        for lobe in [Lobe::Beckmann] {
             let integ = Integrator::with_lobe(&p, lobe);
             for m in [0.03f32, 0.08, 0.2] {
                 let plan = integ.specular_plan(m);
@@ -461,6 +598,111 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A 256x128 sky (brighter towards the zenith, a ground half as bright, coloured wall bands
+    /// with sharp edges) and a 5x5-texel "sun" at 15 times the sky in direction `sun`, dim
+    /// enough to stay in the residual (no bright texels): what the banded tail integrates.
+    fn residual_only_probe(sun: Vec3) -> Probe {
+        let (w, h) = (256usize, 128usize);
+        let mut img = RgbImage::new(w, h);
+        for row in 0..h {
+            for col in 0..w {
+                let d = direction_of((col as f32 + 0.5) / w as f32, (row as f32 + 0.5) / h as f32, 0.0);
+                let sky = if d.y > 0.0 { [0.6 + 0.4 * d.y, 0.7 + 0.3 * d.y, 1.0] } else { [0.35, 0.25, 0.15] };
+                let wall = if (col / 12) % 4 == 0 && d.y.abs() < 0.4 { [0.8, 0.1, 0.4] } else { [0.0; 3] };
+                *img.get_mut(col, row) = std::array::from_fn(|k| sky[k] + wall[k]);
+            }
+        }
+        let (u, v) = crate::probe::uv_of(sun, 0.0);
+        let (sc, sr) = ((u * w as f32) as usize, (v * h as f32) as usize);
+        for dr in 0..5 {
+            for dc in 0..5 {
+                *img.get_mut((sc + dc + w - 2) % w, sr + dr - 2) = [15.0, 14.0, 12.0];
+            }
+        }
+        Probe::from_equirect(img, 0.0, Path::new("test")).expect("probe").0
+    }
+
+    /// Brute force: every native texel of `probe` split into `s x s` sub-samples, the full BRDF
+    /// (`Brdf::specular_scale_with`, in the frame of `n`) times the cosine times the sub-sample's
+    /// solid angle, summed in f64. Returns (Cs_A, Cs_B).
+    fn brute_force_specular(probe: &Probe, lobe: Lobe, n: Vec3, m: f32, s: usize) -> ([f64; 3], [f64; 3]) {
+        use rayon::prelude::*;
+        let (w, h) = (probe.width(), probe.height());
+        let inv = glam::Quat::from_rotation_arc(Vec3::Z, n).inverse();
+        let wo_local = inv * WO;
+        let f0 = crate::brdf::Brdf { diffuse_albedo: [0.0; 3], specular_albedo: 0.0, roughness: m };
+        let f1 = crate::brdf::Brdf { specular_albedo: 1.0, ..f0 };
+        (0..h)
+            .into_par_iter()
+            .map(|row| {
+                let (mut a, mut b) = ([0f64; 3], [0f64; 3]);
+                for col in 0..w {
+                    let l = probe.image.get(col, row);
+                    for j in 0..s {
+                        let dv = 1.0 / (h * s) as f32;
+                        let v0 = row as f32 / h as f32 + j as f32 * dv;
+                        let sa = band_solid_angle(v0, v0 + dv, 1.0 / (w * s) as f32) as f64;
+                        for i in 0..s {
+                            let wi = direction_of((col as f32 + (i as f32 + 0.5) / s as f32) / w as f32, v0 + 0.5 * dv, probe.yaw);
+                            let cos = n.dot(wi);
+                            if cos <= 0.0 {
+                                continue;
+                            }
+                            let wl = inv * wi;
+                            let (s0, s1) = (f0.specular_scale_with(lobe, wl, wo_local) as f64, f1.specular_scale_with(lobe, wl, wo_local) as f64);
+                            for k in 0..3 {
+                                let e = l[k] as f64 * sa * cos as f64;
+                                a[k] += e * (s1 - s0);
+                                b[k] += e * s0;
+                            }
+                        }
+                    }
+                }
+                (a, b)
+            })
+            .reduce(|| ([0f64; 3], [0f64; 3]), |x, y| (std::array::from_fn(|k| x.0[k] + y.0[k]), std::array::from_fn(|k| x.1[k] + y.1[k])))
+    }
+
+    /// GGX's banded residual ([`SpecularPlan::tail_sum`], the whole hemisphere) against the
+    /// brute force over the native probe, at alpha 0.01, 0.05 and 0.2 and normals on the sun's
+    /// highlight, beside it (1 and 2 alpha) and 60 and 80 degrees from it: Cs_A within 1 % of the
+    /// normal's specular radiance and Cs_B within 2 %, the bounds of the Beckmann brute-force
+    /// test (`tests/render.rs`).
+    #[test]
+    fn tail_sum_matches_brute_force_over_the_native_probe() {
+        let sun = Vec3::new(0.6, 0.5, 0.62).normalize();
+        let p = residual_only_probe(sun);
+        let integ = Integrator::with_lobe(&p, Lobe::Ggx);
+        assert!(integ.environment().bright.is_empty(), "the sun must stay in the residual");
+        let h_sun = (sun + WO).normalize();
+        let side = h_sun.cross(Vec3::Y).normalize();
+        let towards_view = (WO - h_sun * h_sun.z).normalize();
+        let (mut worst, mut failures) = (0.0f64, Vec::new());
+        for (m, s) in [(0.01f32, 12usize), (0.05, 4), (0.2, 2)] {
+            let plan = integ.specular_plan(m);
+            assert!(plan.tail.is_some());
+            let far = [60.0f32, 80.0].map(|d| {
+                let (sn, cs) = d.to_radians().sin_cos();
+                h_sun * cs + towards_view * sn
+            });
+            for n in [h_sun, (h_sun + side * m).normalize(), (h_sun + side * 2.0 * m).normalize(), far[0], far[1]] {
+                assert!(n.z > 0.2, "{n} faces away from the view");
+                let (a, b) = brute_force_specular(&p, Lobe::Ggx, n, m, s);
+                let (ga, gb) = plan.eval(n);
+                let total = (a[1] + b[1]).max(1e-3);
+                let rel = |got: [f32; 3], want: [f64; 3], floor: f64| (0..3).map(|k| (got[k] as f64 - want[k]).abs() / want[k].abs().max(floor)).fold(0.0, f64::max);
+                let (e_a, e_b) = (rel(ga, a, total), rel(gb, b, 0.05 * total));
+                eprintln!("GGX m={m} n={n}: rel err Cs_A {e_a:.2e} Cs_B {e_b:.2e} (A={:.3e}, {:.0} deg from the highlight)", a[1], n.dot(h_sun).clamp(-1.0, 1.0).acos().to_degrees());
+                if e_a >= 0.01 || e_b >= 0.02 {
+                    failures.push(format!("m={m} n={n}: Cs_A {ga:?} against {a:?} ({e_a:.2e}), Cs_B {gb:?} against {b:?} ({e_b:.2e})"));
+                }
+                worst = worst.max(e_a);
+            }
+        }
+        eprintln!("GGX banded residual: worst Cs_A relative error {worst:.2e}");
+        assert!(failures.is_empty(), "{}", failures.join("\n"));
     }
 
     /// Every texel within the radius of a direction is in one of the runs, each once; near the
