@@ -102,13 +102,11 @@ fn specular_and_diffuse_match_brute_force_with_a_1e4_sun() {
     check_against_brute_force(Lobe::Beckmann, &[0.005, 0.01, 0.05, 0.3], 0.01);
 }
 
-/// GGX against the brute force over every texel, its whole tail included. Measured: Cs_A
-/// within 0.6 % for m <= 0.01 and m = 0.3; the worst cases are 1.39 % on the highlight at
-/// m = 0.05 (one sample per sun texel, whose half vector at n . v = 0.4 spans 2.5 times the
-/// angle it does at normal incidence, against a peak twice as curved as Beckmann's, which is
-/// 0.76 % off there) and 1.37 % (m = 0.1) away from it, where the residual is integrated at the
-/// 0.1 rad level (the level that resolves alpha = 0.1) out to the horizon of a normal at
-/// n . v = 0.58. The residual's banded tail alone is tested in `render::integrator`'s unit tests.
+/// GGX against the brute force over every texel, its whole tail included. Measured: the worst
+/// case is 1.39 % on the highlight at m = 0.05 (one sample per sun texel, whose half vector at
+/// n . v = 0.4 spans 2.5 times the angle it does at normal incidence, against a peak twice as
+/// curved as Beckmann's, which is 0.76 % off there). The residual's banded tail alone is tested
+/// within 1 % in `render::integrator`'s unit tests.
 #[test]
 fn ggx_specular_matches_brute_force_with_a_1e4_sun() {
     check_against_brute_force(Lobe::Ggx, &[0.005, 0.01, 0.05, 0.1, 0.3], 0.015);

@@ -705,6 +705,38 @@ mod tests {
         assert!(failures.is_empty(), "{}", failures.join("\n"));
     }
 
+    /// The same on the venice probe of the dev set (a sky with no texel 20 times its median:
+    /// everything is residual), at normals of a 256 px sphere's pixels near its top, where the
+    /// tail beyond 14 alpha (cut before the banded tail) sees the bright sky.
+    #[test]
+    fn tail_sum_matches_brute_force_on_the_venice_probe() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/devset/dev_sphere_venice/probe.exr");
+        if !path.is_file() {
+            eprintln!("skipped: {} is absent (../shared)", path.display());
+            return;
+        }
+        let p = crate::probe::load_probe(&path, crate::probe::ProbeLayout::Equirect { yaw_deg: 0.0 }).expect("probe").0;
+        let integ = Integrator::with_lobe(&p, Lobe::Ggx);
+        let mut failures = Vec::new();
+        for m in [0.03f32, 0.1] {
+            let plan = integ.specular_plan(m);
+            for (col, row) in [(123usize, 14usize), (106, 15), (128, 128), (60, 200)] {
+                let (x, y) = ((col as f32 + 0.5) / 128.0 - 1.0, 1.0 - (row as f32 + 0.5) / 128.0);
+                let n = Vec3::new(x, y, (1.0 - x * x - y * y).sqrt());
+                let (a, b) = brute_force_specular(&p, Lobe::Ggx, n, m, 4);
+                let (ga, gb) = plan.eval(n);
+                let total = (a[1] + b[1]).max(1e-3);
+                let rel = |got: [f32; 3], want: [f64; 3], floor: f64| (0..3).map(|k| (got[k] as f64 - want[k]).abs() / want[k].abs().max(floor)).fold(0.0, f64::max);
+                let (e_a, e_b) = (rel(ga, a, total), rel(gb, b, 0.05 * total));
+                eprintln!("venice GGX m={m} n={n}: rel err Cs_A {e_a:.2e} Cs_B {e_b:.2e} (A={:.3e})", a[1]);
+                if e_a >= 0.01 || e_b >= 0.02 {
+                    failures.push(format!("m={m} n={n}: Cs_A {ga:?} against {a:?} ({e_a:.2e}), Cs_B {gb:?} against {b:?} ({e_b:.2e})"));
+                }
+            }
+        }
+        assert!(failures.is_empty(), "{}", failures.join("\n"));
+    }
+
     /// Every texel within the radius of a direction is in one of the runs, each once; near the
     /// poles, across the panorama's seam and for radii wider than a row.
     #[test]
