@@ -395,7 +395,7 @@ fn robust_search(
     settings: &EstimatorSettings,
     timings: &mut BTreeMap<String, f64>,
 ) -> Result<(Vec<FitSample>, bool, usize, ModelTerms)> {
-    use search::fit_albedos;
+    use search::fit_albedos_from;
     let params = &settings.robust;
     let mut cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, params.max_photo_points);
     let pattern = |initial_step: f32| pattern_search(params, initial_step);
@@ -414,9 +414,9 @@ fn robust_search(
         })
         .map(|th| (robust::loss_at(&cloud, &lambert, th, params).0, th))
         .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, th)| th)
-        .unwrap_or(Vec4::new(diffuse_init[0], diffuse_init[1], diffuse_init[2], 0.0));
-    let diffuse_fit = fit_albedos(&cloud, &lambert, scan_start, 0.0, &pattern(COLD_STEP), params);
+        .map(|(l, th)| (th, Some(l)))
+        .unwrap_or((Vec4::new(diffuse_init[0], diffuse_init[1], diffuse_init[2], 0.0), None));
+    let diffuse_fit = fit_albedos_from(&cloud, &lambert, scan_start, 0.0, &pattern(COLD_STEP), params);
     let d = [diffuse_fit.theta.x, diffuse_fit.theta.y, diffuse_fit.theta.z];
     // A highlight is what no diffuse albedo explains: the least excess over slightly brighter
     // albedos than the fit (whose overall scale the photo pins only loosely).
@@ -433,7 +433,7 @@ fn robust_search(
         let mut fit = diffuse_fit;
         if terms.any() {
             cloud.set_terms(terms.terms());
-            fit = fit_albedos(&cloud, &lambert, diffuse_fit.theta, 0.0, &pattern(WARM_STEP), params);
+            fit = fit_albedos_from(&cloud, &lambert, (diffuse_fit.theta, None), 0.0, &pattern(WARM_STEP), params);
         }
         let fit = FitSample { specular_albedo: 0.0, ..sample(ROUGHNESS_RANGE.1, &fit) };
         return Ok((vec![fit], false, 0, terms));
@@ -486,7 +486,7 @@ fn profile_search(
     base_cd: &[[f32; 3]],
     params: &RobustParams,
 ) -> (Vec<FitSample>, usize, Option<SphereSamples>) {
-    use search::{fit_albedos, parabola_vertex, scan_starts, AlbedoFit, PatternSearch};
+    use search::{fit_albedos, fit_albedos_from, parabola_vertex, scan_starts, AlbedoFit, PatternSearch};
     let pattern = |initial_step: f32| pattern_search(params, initial_step);
     let sample = fit_sample;
     // Anchors: a coarse (diffuse scale, rho_s) scan, its best starts fitted in full.
@@ -500,7 +500,7 @@ fn profile_search(
         .map(|&k| {
             scan_starts(cloud, &grid_samples[k], d, params.anchor_starts, params)
                 .into_iter()
-                .map(|(_, th)| fit_albedos(cloud, &grid_samples[k], th, 1.0, &pattern(COLD_STEP), params))
+                .map(|(l, th)| fit_albedos_from(cloud, &grid_samples[k], (th, Some(l)), 1.0, &pattern(COLD_STEP), params))
                 .min_by(|a, b| a.loss.total_cmp(&b.loss))
                 .expect("at least one start")
         })
@@ -509,21 +509,22 @@ fn profile_search(
     // starts from the best of its neighbour's solution and the anchors' solutions, at a coarse
     // tolerance; the lowest points of the profile are then polished.
     let coarse = PatternSearch { final_step: SWEEP_FINAL_STEP.max(params.final_step), ..pattern(WARM_STEP) };
-    let start_for = |k: usize, previous: Option<Vec4>| -> Vec4 {
+    // The start and its loss (evaluated here, not again by the fit).
+    let start_for = |k: usize, previous: Option<Vec4>| -> (Vec4, Option<f32>) {
         anchor_fits
             .iter()
             .map(|f| f.theta)
             .chain(previous)
             .map(|th| (robust::loss_at(cloud, &grid_samples[k], th, params).0, th))
             .min_by(|a, b| a.0.total_cmp(&b.0))
-            .map(|(_, th)| th)
-            .unwrap_or(Vec4::new(d[0], d[1], d[2], 0.04))
+            .map(|(l, th)| (th, Some(l)))
+            .unwrap_or((Vec4::new(d[0], d[1], d[2], 0.04), None))
     };
     let sweep = |order: Vec<usize>| -> Vec<(usize, AlbedoFit)> {
         let mut out = Vec::with_capacity(order.len());
         let mut previous: Option<Vec4> = None;
         for k in order {
-            let f = fit_albedos(cloud, &grid_samples[k], start_for(k, previous), 1.0, &coarse, params);
+            let f = fit_albedos_from(cloud, &grid_samples[k], start_for(k, previous), 1.0, &coarse, params);
             previous = Some(f.theta);
             out.push((k, f));
         }
@@ -558,7 +559,7 @@ fn profile_search(
                 if l >= own.loss {
                     return None;
                 }
-                let f = fit_albedos(cloud, &grid_samples[k], th, 1.0, &coarse, params);
+                let f = fit_albedos_from(cloud, &grid_samples[k], (th, Some(l)), 1.0, &coarse, params);
                 (f.loss < own.loss).then_some((k, f))
             })
             .collect();
@@ -575,7 +576,7 @@ fn profile_search(
     let polish: Vec<usize> = (k0.saturating_sub(1)..=(k0 + 1).min(n - 1)).collect();
     let polished: Vec<(usize, AlbedoFit)> = polish
         .par_iter()
-        .filter_map(|&k| best[k].map(|f| (k, fit_albedos(cloud, &grid_samples[k], f.theta, 1.0, &pattern(WARM_STEP * 0.5), params))))
+        .filter_map(|&k| best[k].map(|f| (k, fit_albedos_from(cloud, &grid_samples[k], (f.theta, Some(f.loss)), 1.0, &pattern(WARM_STEP * 0.5), params))))
         .collect();
     for (k, f) in polished {
         spent[k] += f.evaluations;

@@ -277,6 +277,8 @@ pub const ALLOWANCE_MARGIN: f32 = 2.0;
 pub struct PhotoCloud {
     points: Vec<[f32; 3]>,
     weights: Vec<f32>,
+    /// Sum of `weights` (f64, in their order).
+    weight_sum: f64,
     tree: KdTree3,
     eps: f32,
     sigma: f32,
@@ -319,7 +321,8 @@ impl PhotoCloud {
             cell *= 1.25;
         };
         let tree = ImmutableKdTree::new_from_slice(&points);
-        Self { points, weights, tree, eps, sigma, top_luminance, terms: Terms::default(), surface: Surface::Plane }
+        let weight_sum = weights.iter().map(|&w| w as f64).sum();
+        Self { points, weights, weight_sum, tree, eps, sigma, top_luminance, terms: Terms::default(), surface: Surface::Plane }
     }
 
     /// The same cloud with the loss forgiving `terms`.
@@ -369,10 +372,16 @@ pub struct SphereSamples {
     cs_b: Vec<[f32; 3]>,
     /// Grid neighbours right, down, left and up (the opposite one, or itself, at an edge).
     neighbours: Vec<[u32; 4]>,
-    reverse: Vec<bool>,
+    /// Indices of the samples that enter the reverse term, ascending.
+    reverse_indices: Vec<usize>,
     /// Mean diffuse colour (albedo 1) over the reverse term's normals: the colour E of the
     /// light a diffuse surface of the object passes on, for the interreflection term.
     mean_cd: [f32; 3],
+}
+
+/// Indices of the `true` entries of `flags`, ascending.
+fn indices_of(flags: &[bool]) -> Vec<usize> {
+    flags.iter().enumerate().filter(|(_, &f)| f).map(|(j, _)| j).collect()
 }
 
 /// Mean of `cd` over the samples flagged in `reverse`.
@@ -454,14 +463,19 @@ impl SphereSamples {
         cd.extend(diffuse_basis(integrator, &normals[base_cd.len()..]));
         let spec = specular_basis(integrator, &normals, m);
         let mean_cd = mean_over(&cd, &reverse);
-        Self { m, cd, cs_a: spec.cs_a, cs_b: spec.cs_b, neighbours, reverse, mean_cd }
+        let reverse_indices = indices_of(&reverse);
+        Self { m, cd, cs_a: spec.cs_a, cs_b: spec.cs_b, neighbours, reverse_indices, mean_cd }
     }
 
     /// Radiance of every sample for albedos `rho_d`, `rho_s`.
     pub fn radiance(&self, rho_d: [f32; 3], rho_s: f32) -> Vec<[f32; 3]> {
-        (0..self.cd.len())
-            .map(|i| std::array::from_fn(|k| rho_d[k] * self.cd[i][k] + rho_s * self.cs_a[i][k] + self.cs_b[i][k]))
-            .collect()
+        (0..self.cd.len()).map(|i| self.radiance_of(i, rho_d, rho_s)).collect()
+    }
+
+    /// Radiance of sample `i` for albedos `rho_d`, `rho_s`.
+    #[inline]
+    fn radiance_of(&self, i: usize, rho_d: [f32; 3], rho_s: f32) -> [f32; 3] {
+        std::array::from_fn(|k| rho_d[k] * self.cd[i][k] + rho_s * self.cs_a[i][k] + self.cs_b[i][k])
     }
 }
 
@@ -517,7 +531,8 @@ pub fn closest_on_triangle(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> Vec3 {
 /// The sphere's colours at `theta = (rho_d, rho_s)` in the cloud's sqrt space, and a k-d tree
 /// over them.
 fn colour_surface(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4) -> (Vec<[f32; 3]>, KdTree3) {
-    let t: Vec<[f32; 3]> = s.radiance([theta.x, theta.y, theta.z], theta.w).iter().map(|&c| t_of(c, cloud.eps)).collect();
+    let rho_d = [theta.x, theta.y, theta.z];
+    let t: Vec<[f32; 3]> = (0..s.cd.len()).map(|i| t_of(s.radiance_of(i, rho_d, theta.w), cloud.eps)).collect();
     let tree = ImmutableKdTree::new_from_slice(&t);
     (t, tree)
 }
@@ -537,7 +552,7 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
         let tree = ImmutableKdTree::new_from_slice(&dirs);
         (dirs, tree)
     });
-    let wsum: f64 = cloud.weights.iter().map(|&w| w as f64).sum();
+    let wsum = cloud.weight_sum;
     // Each photo colour's penalty is computed in parallel and summed in order below (the sum,
     // and so the loss, is the same whatever the threads).
     let penalties: Vec<f32> = cloud.points.par_iter().map(|p| {
@@ -605,7 +620,7 @@ fn evaluate(cloud: &PhotoCloud, s: &SphereSamples, theta: Vec4, params: &RobustP
     }
     let mut reverse = 0.0f64;
     if params.reverse_weight > 0.0 {
-        let rev: Vec<usize> = (0..t.len()).filter(|&j| s.reverse[j]).collect();
+        let rev = &s.reverse_indices;
         let n = rev.len().max(1) as f64;
         let penalties: Vec<f32> = rev.par_iter().map(|&j| {
             let i = cloud.tree.nearest_one::<SquaredEuclidean>(&t[j]).item as usize;
@@ -767,7 +782,8 @@ impl SphereSamples {
         let (_, neighbours, reverse) = base_samples(sphere, params);
         let zero = vec![[0.0; 3]; base_cd.len()];
         let mean_cd = mean_over(base_cd, &reverse);
-        Self { m: super::ROUGHNESS_RANGE.1, cd: base_cd.to_vec(), cs_a: zero.clone(), cs_b: zero, neighbours, reverse, mean_cd }
+        let reverse_indices = indices_of(&reverse);
+        Self { m: super::ROUGHNESS_RANGE.1, cd: base_cd.to_vec(), cs_a: zero.clone(), cs_b: zero, neighbours, reverse_indices, mean_cd }
     }
 }
 

@@ -70,12 +70,31 @@ pub fn fit_albedos(
     search: &PatternSearch,
     params: &RobustParams,
 ) -> AlbedoFit {
+    fit_albedos_from(cloud, samples, (start, None), max_rho_s, search, params)
+}
+
+/// [`fit_albedos`] from `start.0` whose loss `start.1`, when given, the caller has evaluated
+/// already (at the same `cloud`, `samples` and `params`): that evaluation is not repeated, so
+/// the fit is the same, one evaluation cheaper (still counted in its `evaluations`).
+pub fn fit_albedos_from(
+    cloud: &PhotoCloud,
+    samples: &SphereSamples,
+    start: (Vec4, Option<f32>),
+    max_rho_s: f32,
+    search: &PatternSearch,
+    params: &RobustParams,
+) -> AlbedoFit {
     let specular = max_rho_s > 0.0;
     let to_x = |t: Vec4| Vec4::new(t.x.ln(), t.y.ln(), t.z.ln(), if specular { t.w.ln() } else { 0.0 });
     let to_theta = |x: Vec4| clamp_theta(Vec4::new(x.x.exp(), x.y.exp(), x.z.exp(), if specular { x.w.exp() } else { 0.0 }), max_rho_s);
-    let mut theta = clamp_theta(start, max_rho_s);
+    let mut theta = clamp_theta(start.0, max_rho_s);
     let mut x = to_x(theta);
-    let mut loss = loss_at(cloud, samples, theta, params).0;
+    // The start's evaluation counts (in the budget too) whoever made it.
+    let mut loss = match start.1 {
+        // Only where clamping left the start as it was (the caller's loss is of that point).
+        Some(l) if theta == start.0 => l,
+        _ => loss_at(cloud, samples, theta, params).0,
+    };
     let mut evaluations = 1;
     let mut step = search.initial_step;
     let dirs: Vec<Vec4> = DIRECTIONS
@@ -148,6 +167,32 @@ pub fn parabola_vertex(x: [f32; 3], y: [f32; 3]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::render::AnalysisSphere;
+
+    /// A start loss handed in by the caller saves its evaluation and changes nothing else; one
+    /// given for a start that clamping moves is not used.
+    #[test]
+    fn a_start_loss_from_the_caller_gives_the_same_fit() {
+        let params = RobustParams::default();
+        let sphere = AnalysisSphere::new(24);
+        // A made-up diffuse shading that varies over the sphere in colour and brightness.
+        let base_cd: Vec<[f32; 3]> = sphere.normals.iter().map(|n| [0.2 + n.z, 0.3 + 0.5 * n.x.abs(), 0.1 + 0.8 * n.y.abs()]).collect();
+        let samples = SphereSamples::lambertian(&sphere, &base_cd, &params);
+        let truth = [0.4f32, 0.25, 0.1];
+        let pixels: Vec<[f32; 3]> = base_cd.iter().map(|c| std::array::from_fn(|k| c[k] * truth[k])).collect();
+        let cloud = PhotoCloud::new(&pixels, 0.01, 500);
+        let search = PatternSearch { initial_step: 0.1, final_step: 0.004, max_evaluations: 400 };
+        let start = Vec4::new(0.6, 0.5, 0.5, 0.0);
+        let plain = fit_albedos(&cloud, &samples, start, 0.0, &search, &params);
+        let given = fit_albedos_from(&cloud, &samples, (start, Some(loss_at(&cloud, &samples, start, &params).0)), 0.0, &search, &params);
+        assert_eq!(plain, given);
+        for k in 0..3 {
+            assert!((plain.theta[k] / truth[k] - 1.0).abs() < 0.02, "albedo {k}: {} for {}", plain.theta[k], truth[k]);
+        }
+        // Clamped to 1: the caller's (here wrong) loss is of another point and is ignored.
+        let outside = Vec4::new(2.0, 0.5, 0.5, 0.0);
+        assert_eq!(fit_albedos_from(&cloud, &samples, (outside, Some(-1.0)), 0.0, &search, &params), fit_albedos(&cloud, &samples, outside, 0.0, &search, &params));
+    }
 
     #[test]
     fn parabola_vertex_is_exact_for_a_parabola() {
