@@ -186,8 +186,8 @@ mod tests {
         let plain = fit_albedos(&cloud, &samples, start, 0.0, &search, &params);
         let given = fit_albedos_from(&cloud, &samples, (start, Some(loss_at(&cloud, &samples, start, &params).0)), 0.0, &search, &params);
         assert_eq!(plain, given);
-        for k in 0..3 {
-            assert!((plain.theta[k] / truth[k] - 1.0).abs() < 0.02, "albedo {k}: {} for {}", plain.theta[k], truth[k]);
+        for (k, &t) in truth.iter().enumerate() {
+            assert!((plain.theta[k] / t - 1.0).abs() < 0.02, "albedo {k}: {} for {t}", plain.theta[k]);
         }
         // Clamped to 1: the caller's (here wrong) loss is of another point and is ignored.
         let outside = Vec4::new(2.0, 0.5, 0.5, 0.0);
