@@ -99,12 +99,17 @@ fn diagnose(cap: &devset::DevCapture, integ: &Integrator, s: &EstimatorSettings,
     use swatch::estimate::robust::{loss_at, PhotoCloud, SphereSamples};
     use swatch::estimate::search::{fit_albedos, PatternSearch};
     let Ok(prepared) = swatch::estimate::prepare::prepare(&cap.photo, &cap.mask, &s.prefilter, &cap.dir) else { return };
-    let mut cloud = PhotoCloud::new(&prepared.pixels, prepared.raw_noise_sqrt, s.robust.max_photo_points);
-    // The same loss as the estimate's final fit: its departures and its colour surface.
-    if let Some(t) = terms {
-        cloud.set_terms(t.terms());
-        cloud.set_surface(t.surface());
-    }
+    // A cloud of `pixels` with the same loss as the estimate's final fit: its departures and its
+    // colour surface.
+    let cloud_of = |pixels: &[[f32; 3]]| {
+        let mut c = PhotoCloud::new(pixels, prepared.raw_noise_sqrt, s.robust.max_photo_points);
+        if let Some(t) = terms {
+            c.set_terms(t.terms());
+            c.set_surface(t.surface());
+        }
+        c
+    };
+    let cloud = cloud_of(&prepared.pixels);
     let sphere = swatch::render::AnalysisSphere::new(s.sphere_diameter);
     let cd = swatch::render::diffuse_basis(integ, &sphere.normals);
     let theta = |b: &Brdf| glam::Vec4::new(b.diffuse_albedo[0], b.diffuse_albedo[1], b.diffuse_albedo[2], b.specular_albedo);
@@ -132,11 +137,7 @@ fn diagnose(cap: &devset::DevCapture, integ: &Integrator, s: &EstimatorSettings,
         if b <= a {
             continue;
         }
-        let mut band = PhotoCloud::new(&by_luminance[a..b], prepared.raw_noise_sqrt, s.robust.max_photo_points);
-        if let Some(t) = terms {
-            band.set_terms(t.terms());
-            band.set_surface(t.surface());
-        }
+        let band = cloud_of(&by_luminance[a..b]);
         let w = (b - a) as f32 / n as f32;
         let f = |samples: &SphereSamples, th: glam::Vec4| loss_at(&band, samples, th, &forward_only).1 * w;
         line += &format!(
