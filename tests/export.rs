@@ -367,11 +367,12 @@ fn blender_renders_the_gltf_like_sphere_exr() {
         "relative RMS over the sphere: Blender vs sphere.exr {rms:.4}; swatch GGX (fit) vs sphere.exr {conversion:.4}; Blender vs swatch GGX {:.4}",
         sphere_relative_rms(&blender, &swatch_ggx)
     );
-    // material.json records the conversion's share over every sphere pixel, rim included.
+    // material.json records the conversion's share over every sphere pixel, rim included,
+    // shading part of them (`export::sampled_relative_rms`: within 1 % of the full render's).
     let recorded = f(&m["exports"]["ggx"]["sphere_relative_rms"]);
     let whole = swatch::export::relative_rms(&swatch_ggx, &sphere, &sphere_mask).expect("comparable") as f64;
     eprintln!("swatch GGX (fit) vs sphere.exr over every sphere pixel: {whole:.4} (material.json {recorded:.4})");
-    assert!((recorded - whole).abs() < 1e-4, "recorded {recorded}, measured {whole}");
+    assert!((recorded / whole - 1.0).abs() < 0.01, "recorded {recorded}, measured {whole}");
     assert!(rms < BLENDER_RELATIVE_RMS_BOUND, "Blender's render is {rms:.3} off sphere.exr (bound {BLENDER_RELATIVE_RMS_BOUND})");
 }
 

@@ -105,6 +105,22 @@ pub fn render_shape(integrator: &Integrator, brdf: &Brdf, shape: &Shape, size: u
     render_shape_supersampled(integrator, brdf, shape, size, 1)
 }
 
+/// The pixels `pixels` (`(col, row)` of a `size x size` image) as [`render_shape`] renders
+/// them, bit for bit (one sample at the pixel centre), black where the centre misses the shape:
+/// for checks that need only some of a render's pixels.
+pub fn shade_pixels(integrator: &Integrator, brdf: &Brdf, shape: &Shape, size: usize, pixels: &[(usize, usize)]) -> Vec<[f32; 3]> {
+    let plan = integrator.specular_plan(brdf.roughness);
+    let to_plane = |p: f32| 2.0 * p / size as f32 - 1.0;
+    pixels
+        .par_iter()
+        .map(|&(col, row)| {
+            shape
+                .normal_at(to_plane(col as f32 + 0.5), -to_plane(row as f32 + 0.5))
+                .map_or([0.0; 3], |n| plan.shade(n).radiance(brdf.diffuse_albedo, brdf.specular_albedo))
+        })
+        .collect()
+}
+
 /// As [`render_shape`], each pixel the mean of an `ss x ss` grid of samples over its area
 /// (a box pixel filter, as a camera or a path tracer integrates).
 pub fn render_shape_supersampled(
