@@ -135,6 +135,14 @@ impl Lobe {
         matches!(self, Lobe::Ggx)
     }
 
+    /// Whether D and G1 are rational (no `exp`), so that a loop over texels evaluating them
+    /// everywhere without branches vectorises: GGX's; Beckmann's D calls `exp`, so the
+    /// integrator evaluates it only for the texels it keeps.
+    #[inline]
+    pub fn branchless_weights(self) -> bool {
+        matches!(self, Lobe::Ggx)
+    }
+
     /// The model's name in material.json's `brdf.model`.
     pub fn model_name(self) -> &'static str {
         match self {

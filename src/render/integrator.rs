@@ -315,10 +315,10 @@ impl TexelAxes {
     /// `D(n . h) G1(n . wi)` of texels `first..first + out.len()` for normal `n` (0 where
     /// `n . h <= cos_cut` or the texel is below the horizon of `n`): the weight each texel's
     /// power gets, computed exactly as texel by texel. `lobe` is a constant at each call, so
-    /// each lobe gets its own loop: GGX's without branches (its D is rational: the loop
-    /// vectorises), Beckmann's computing D only for the texels kept (its D calls `exp`, which
-    /// no loop vectorises, and most texels of the visited box lie beyond the cut, where `exp`
-    /// underflows on its slow path; the weights are the same).
+    /// each lobe gets its own loop: without branches where [`Lobe::branchless_weights`] (the
+    /// loop vectorises), else D only for the texels kept (`exp` does not vectorise, and most
+    /// texels of the visited box lie beyond the cut, where it underflows on its slow path; the
+    /// weights are the same).
     #[inline(always)]
     fn weights(&self, lobe: Lobe, n: Vec3, first: usize, cos_cut: f32, m: f32, out: &mut [f32]) {
         let len = out.len();
@@ -329,17 +329,17 @@ impl TexelAxes {
             let ndh = (n.x * hx[k]) + (n.y * hy[k]) + (n.z * hz[k]);
             let ndl = (n.x * wx[k]) + (n.y * wy[k]) + (n.z * wz[k]);
             let keep = ndh > cos_cut && ndl > 0.0;
-            out[k] = match lobe {
-                Lobe::Beckmann if !keep => 0.0,
-                Lobe::Beckmann => lobe.d(ndh, m) * lobe.g1(ndl, m),
-                Lobe::Ggx => {
-                    let w = lobe.d(ndh, m) * lobe.g1(ndl, m);
-                    if keep {
-                        w
-                    } else {
-                        0.0
-                    }
+            out[k] = if lobe.branchless_weights() {
+                let w = lobe.d(ndh, m) * lobe.g1(ndl, m);
+                if keep {
+                    w
+                } else {
+                    0.0
                 }
+            } else if keep {
+                lobe.d(ndh, m) * lobe.g1(ndl, m)
+            } else {
+                0.0
             };
         }
     }
