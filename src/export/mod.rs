@@ -240,31 +240,13 @@ pub fn write_all(dir: &Path, mat: &ExportedMaterial, name: &str) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::probe::direction_of;
     use crate::render::shapes::render_shape;
     use glam::Vec3;
 
-    /// A 256x128 sky brighter towards the zenith, a ground, coloured wall bands with sharp
-    /// edges, and a 3x3-texel sun at 2000 times the sky in direction `sun`.
+    /// The renderer's banded sky ([`crate::render::test_probes::banded_sky`]) with a 3x3-texel
+    /// sun at about 2000 times the sky in direction `sun`.
     fn probe(sun: Vec3) -> Probe {
-        let (w, h) = (256usize, 128usize);
-        let mut img = RgbImage::new(w, h);
-        for row in 0..h {
-            for col in 0..w {
-                let d = direction_of((col as f32 + 0.5) / w as f32, (row as f32 + 0.5) / h as f32, 0.0);
-                let sky = if d.y > 0.0 { [0.5 + 0.5 * d.y, 0.6 + 0.3 * d.y, 0.9] } else { [0.3, 0.25, 0.2] };
-                let wall = if (col / 10) % 3 == 0 && d.y.abs() < 0.3 { [0.9, 0.2, 0.5] } else { [0.0; 3] };
-                *img.get_mut(col, row) = std::array::from_fn(|k| sky[k] + wall[k]);
-            }
-        }
-        let (u, v) = crate::probe::uv_of(sun.normalize(), 0.0);
-        let (sc, sr) = ((u * w as f32) as usize, (v * h as f32) as usize);
-        for dr in 0..3 {
-            for dc in 0..3 {
-                *img.get_mut((sc + dc + w - 1) % w, (sr + dr).clamp(1, h) - 1) = [2000.0, 1800.0, 1500.0];
-            }
-        }
-        Probe::from_equirect(img, 0.0, std::path::Path::new("test")).expect("probe").0
+        crate::render::test_probes::banded_sky(sun.normalize(), 3, [2000.0, 1800.0, 1500.0])
     }
 
     /// The sampled relative RMS against the full render's ([`relative_rms`]) on a 256 px sphere,

@@ -618,24 +618,7 @@ mod tests {
     /// with sharp edges) and a 5x5-texel "sun" at 15 times the sky in direction `sun`, dim
     /// enough to stay in the residual (no bright texels): what the banded tail integrates.
     fn residual_only_probe(sun: Vec3) -> Probe {
-        let (w, h) = (256usize, 128usize);
-        let mut img = RgbImage::new(w, h);
-        for row in 0..h {
-            for col in 0..w {
-                let d = direction_of((col as f32 + 0.5) / w as f32, (row as f32 + 0.5) / h as f32, 0.0);
-                let sky = if d.y > 0.0 { [0.6 + 0.4 * d.y, 0.7 + 0.3 * d.y, 1.0] } else { [0.35, 0.25, 0.15] };
-                let wall = if (col / 12) % 4 == 0 && d.y.abs() < 0.4 { [0.8, 0.1, 0.4] } else { [0.0; 3] };
-                *img.get_mut(col, row) = std::array::from_fn(|k| sky[k] + wall[k]);
-            }
-        }
-        let (u, v) = crate::probe::uv_of(sun, 0.0);
-        let (sc, sr) = ((u * w as f32) as usize, (v * h as f32) as usize);
-        for dr in 0..5 {
-            for dc in 0..5 {
-                *img.get_mut((sc + dc + w - 2) % w, sr + dr - 2) = [15.0, 14.0, 12.0];
-            }
-        }
-        Probe::from_equirect(img, 0.0, Path::new("test")).expect("probe").0
+        crate::render::test_probes::banded_sky(sun, 5, [15.0, 14.0, 12.0])
     }
 
     /// Brute force: every native texel of `probe` split into `s x s` sub-samples, the full BRDF
