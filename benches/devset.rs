@@ -2,7 +2,8 @@
 //! and `devset2`, path-traced by Mitsuba 3), per half of the fixed split (tuned / held out).
 //!
 //! `cargo bench --bench devset [-- [--settings robust/fast,robust/default,...] [--filter NAME]
-//! [--scale K] [--plot out/devset_speed_error.png]]`. Without ../shared it says so and exits 0.
+//! [--scale K] [--plot out/devset_speed_error.png]]`; `-- --help` lists every option. Without
+//! ../shared it says so and exits 0.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -23,7 +24,24 @@ struct Args {
     tuned_only: bool,
     /// Also print the loss at the truth and at the estimate (search failure or biased loss?).
     diagnose: bool,
+    /// Folder holding `devset` and `devset2` (default `../shared/data`).
+    data: PathBuf,
 }
+
+const USAGE: &str = "usage: cargo bench --bench devset -- [options]
+  --settings LIST   comma-separated method/speed pairs (robust/fast, robust/default,
+                    robust/accurate, paper/default; default: all four)
+  --filter NAMES    only captures whose folder name contains one of these (comma-separated)
+  --tuned-only      only the tuned half (the held-out half stays unseen while tuning)
+  --set KEY=JSON    override a setting by key path, e.g. robust.reverse_weight=0.3
+  --scale K         multiply every photo by K (albedos are reported divided by K)
+  --diagnose        also print the loss at the truth against the loss at the estimate
+  --quiet           no per-capture lines, only the summaries
+  --plot FILE       speed-against-error plot (default target/devset_speed_error.png)
+  --no-plot         no plot
+  --data DIR        folder holding devset/ and devset2/ with truth.json per capture
+                    (default ../shared/data)
+environment: DEVSET_DUMP=FILE appends one JSON line per capture and setting";
 
 fn parse_args() -> Args {
     let mut a = Args {
@@ -40,37 +58,68 @@ fn parse_args() -> Args {
         overrides: Vec::new(),
         tuned_only: false,
         diagnose: false,
+        data: Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"),
+    };
+    // A value an option needs, or the usage and exit 2.
+    let value = |it: &mut dyn Iterator<Item = String>, opt: &str| -> String {
+        it.next().unwrap_or_else(|| {
+            eprintln!("{opt} needs a value\n{USAGE}");
+            std::process::exit(2)
+        })
     };
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
         match arg.as_str() {
             "--settings" => {
-                a.settings = it
-                    .next()
-                    .unwrap_or_default()
+                let parse = |s: &str| -> Option<(Method, Speed)> {
+                    let (m, sp) = s.split_once('/')?;
+                    let m = match m { "robust" => Method::Robust, "paper" => Method::Paper, _ => return None };
+                    let sp = match sp { "fast" => Speed::Fast, "default" => Speed::Default, "accurate" => Speed::Accurate, _ => return None };
+                    Some((m, sp))
+                };
+                a.settings = value(&mut it, "--settings")
                     .split(',')
-                    .filter_map(|s| {
-                        let (m, sp) = s.split_once('/')?;
-                        let m = match m { "robust" => Method::Robust, "paper" => Method::Paper, _ => return None };
-                        let sp = match sp { "fast" => Speed::Fast, "default" => Speed::Default, "accurate" => Speed::Accurate, _ => return None };
-                        Some((m, sp))
+                    .map(|s| {
+                        parse(s).unwrap_or_else(|| {
+                            eprintln!("--settings: {s} is not METHOD/SPEED\n{USAGE}");
+                            std::process::exit(2)
+                        })
                     })
                     .collect()
             }
-            "--filter" => a.filter = it.next(),
-            "--scale" => a.scale = it.next().and_then(|s| s.parse().ok()).unwrap_or(1.0),
-            "--plot" => a.plot = it.next().map(PathBuf::from),
+            "--filter" => a.filter = Some(value(&mut it, "--filter")),
+            "--scale" => {
+                let v = value(&mut it, "--scale");
+                a.scale = v.parse().unwrap_or_else(|_| {
+                    eprintln!("--scale {v}: not a number\n{USAGE}");
+                    std::process::exit(2)
+                })
+            }
+            "--plot" => a.plot = Some(PathBuf::from(value(&mut it, "--plot"))),
+            "--data" => a.data = PathBuf::from(value(&mut it, "--data")),
             "--no-plot" => a.plot = None,
             "--quiet" => a.per_capture = false,
             "--tuned-only" => a.tuned_only = true,
             "--diagnose" => a.diagnose = true,
             "--set" => {
-                if let Some((k, v)) = it.next().as_deref().and_then(|kv| kv.split_once('=')) {
-                    let v = serde_json::from_str(v).unwrap_or(serde_json::Value::String(v.to_string()));
-                    a.overrides.push((k.to_string(), v));
-                }
+                let kv = value(&mut it, "--set");
+                let Some((k, v)) = kv.split_once('=') else {
+                    eprintln!("--set {kv}: expected KEY=VALUE\n{USAGE}");
+                    std::process::exit(2)
+                };
+                let v = serde_json::from_str(v).unwrap_or(serde_json::Value::String(v.to_string()));
+                a.overrides.push((k.to_string(), v));
             }
-            _ => {}
+            "--help" | "-h" => {
+                println!("{USAGE}");
+                std::process::exit(0)
+            }
+            // cargo bench passes --bench to every harness-less bench.
+            "--bench" => {}
+            other => {
+                eprintln!("unknown option {other}\n{USAGE}");
+                std::process::exit(2)
+            }
         }
     }
     a
@@ -172,7 +221,7 @@ fn label(m: Method, s: Speed) -> String {
 
 fn main() {
     let args = parse_args();
-    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
+    let shared = args.data.clone();
     let dirs = devset::capture_dirs(&shared);
     if dirs.is_empty() {
         println!("skipped: no dev captures under {} (the dev set lives in ../shared)", shared.display());
