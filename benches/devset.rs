@@ -125,7 +125,8 @@ fn parse_args() -> Args {
     a
 }
 
-/// The preset with `overrides` applied by key path (`robust.reverse_weight=0.3`).
+/// The preset with `overrides` applied by key path (`robust.reverse_weight=0.3`); a path the
+/// preset does not have is an error (a misspelt or removed key would otherwise change nothing).
 fn settings_for(method: Method, speed: Speed, overrides: &[(String, serde_json::Value)]) -> EstimatorSettings {
     let preset = EstimatorSettings::preset(method, speed);
     if overrides.is_empty() {
@@ -135,7 +136,13 @@ fn settings_for(method: Method, speed: Speed, overrides: &[(String, serde_json::
     for (path, value) in overrides {
         let mut node = &mut v;
         for key in path.split('.') {
-            node = &mut node[key];
+            node = match node.get_mut(key) {
+                Some(n) => n,
+                None => {
+                    eprintln!("--set {path}: the {} settings have no `{key}`", label(method, speed));
+                    std::process::exit(2)
+                }
+            };
         }
         *node = value.clone();
     }
