@@ -43,6 +43,12 @@ const USAGE: &str = "usage: cargo bench --bench devset -- [options]
                     (default ../shared/data)
 environment: DEVSET_DUMP=FILE appends one JSON line per capture and setting";
 
+/// Prints `message` and the usage, and exits 2: a mistyped command line measures nothing.
+fn usage_error(message: &str) -> ! {
+    eprintln!("{message}\n{USAGE}");
+    std::process::exit(2)
+}
+
 fn parse_args() -> Args {
     let mut a = Args {
         settings: vec![
@@ -62,10 +68,7 @@ fn parse_args() -> Args {
     };
     // A value an option needs, or the usage and exit 2.
     let value = |it: &mut dyn Iterator<Item = String>, opt: &str| -> String {
-        it.next().unwrap_or_else(|| {
-            eprintln!("{opt} needs a value\n{USAGE}");
-            std::process::exit(2)
-        })
+        it.next().unwrap_or_else(|| usage_error(&format!("{opt} needs a value")))
     };
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
@@ -79,21 +82,13 @@ fn parse_args() -> Args {
                 };
                 a.settings = value(&mut it, "--settings")
                     .split(',')
-                    .map(|s| {
-                        parse(s).unwrap_or_else(|| {
-                            eprintln!("--settings: {s} is not METHOD/SPEED\n{USAGE}");
-                            std::process::exit(2)
-                        })
-                    })
+                    .map(|s| parse(s).unwrap_or_else(|| usage_error(&format!("--settings: {s} is not METHOD/SPEED"))))
                     .collect()
             }
             "--filter" => a.filter = Some(value(&mut it, "--filter")),
             "--scale" => {
                 let v = value(&mut it, "--scale");
-                a.scale = v.parse().unwrap_or_else(|_| {
-                    eprintln!("--scale {v}: not a number\n{USAGE}");
-                    std::process::exit(2)
-                })
+                a.scale = v.parse().unwrap_or_else(|_| usage_error(&format!("--scale {v}: not a number")))
             }
             "--plot" => a.plot = Some(PathBuf::from(value(&mut it, "--plot"))),
             "--data" => a.data = PathBuf::from(value(&mut it, "--data")),
@@ -103,10 +98,7 @@ fn parse_args() -> Args {
             "--diagnose" => a.diagnose = true,
             "--set" => {
                 let kv = value(&mut it, "--set");
-                let Some((k, v)) = kv.split_once('=') else {
-                    eprintln!("--set {kv}: expected KEY=VALUE\n{USAGE}");
-                    std::process::exit(2)
-                };
+                let Some((k, v)) = kv.split_once('=') else { usage_error(&format!("--set {kv}: expected KEY=VALUE")) };
                 let v = serde_json::from_str(v).unwrap_or(serde_json::Value::String(v.to_string()));
                 a.overrides.push((k.to_string(), v));
             }
@@ -116,10 +108,7 @@ fn parse_args() -> Args {
             }
             // cargo bench passes --bench to every harness-less bench.
             "--bench" => {}
-            other => {
-                eprintln!("unknown option {other}\n{USAGE}");
-                std::process::exit(2)
-            }
+            other => usage_error(&format!("unknown option {other}")),
         }
     }
     a
@@ -228,10 +217,9 @@ fn label(m: Method, s: Speed) -> String {
 
 fn main() {
     let args = parse_args();
-    let shared = args.data.clone();
-    let dirs = devset::capture_dirs(&shared);
+    let dirs = devset::capture_dirs(&args.data);
     if dirs.is_empty() {
-        println!("skipped: no dev captures under {} (the dev set lives in ../shared)", shared.display());
+        println!("skipped: no dev captures under {} (the dev set lives in ../shared)", args.data.display());
         return;
     }
     // Per setting: (estimate, truth, half, ms).
