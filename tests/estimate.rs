@@ -527,13 +527,21 @@ fn scattered_departures_are_not_evidence() {
 /// `auto`): the exact triangles on the clean render, the plane once shadowing is modelled.
 /// What the term does to the estimate is measured on the dev set (`cargo bench --bench devset`),
 /// not here (a uniform 35 % darkening is not what self-shadowing does to a real photo).
+/// Where the convex fit's residuals show no departure, that fit is the estimate: the same as
+/// with departures never modelled; with the shadow, the estimate is not that fit.
 #[test]
 fn painted_shadow_is_detected_and_recorded() {
+    use swatch::estimate::robust::DepartureMode;
     let (integ, photo, mask, _) = invariance_scene();
-    let mut settings = EstimatorSettings::preset(Method::Robust, Speed::Default);
-    settings.robust.departures = swatch::estimate::robust::DepartureMode::Auto;
-    let auto = |p: &swatch::image::RgbImage| estimate(p, &mask, None, &integ, &settings, Path::new("painted")).expect("estimate");
+    let (integ, mask) = (&integ, &mask);
+    let with_mode = |mode: DepartureMode| {
+        let mut settings = EstimatorSettings::preset(Method::Robust, Speed::Default);
+        settings.robust.departures = mode;
+        move |p: &swatch::image::RgbImage| estimate(p, mask, None, integ, &settings, Path::new("painted")).expect("estimate")
+    };
+    let (auto, never) = (with_mode(DepartureMode::Auto), with_mode(DepartureMode::Never));
     let clean = auto(&photo);
+    assert_eq!(clean.brdf, never(&photo).brdf, "clean convex render: the convex fit is the estimate");
     let terms = clean.model_terms.expect("robust estimates record their terms");
     assert!(!terms.shadowing.used && !terms.interreflection.used, "clean convex render: {terms:?}");
     assert_eq!(terms.surface(), Surface::Triangles, "clean convex render: {terms:?}");
@@ -547,7 +555,9 @@ fn painted_shadow_is_detected_and_recorded() {
             }
         }
     }
-    let terms = auto(&shadowed).model_terms.expect("terms");
+    let forgiven = auto(&shadowed);
+    assert_ne!(forgiven.brdf, never(&shadowed).brdf, "the shadowed render's estimate forgives the shadow");
+    let terms = forgiven.model_terms.expect("terms");
     assert!(terms.shadowing.used, "{terms:?}");
     assert!(terms.shadowing.evidence > 3.0 * terms.shadowing.threshold, "{terms:?}");
     assert_eq!(terms.surface(), Surface::Plane, "{terms:?}");

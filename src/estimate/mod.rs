@@ -17,7 +17,7 @@ use crate::render::{diffuse_basis, specular_basis, AnalysisSphere, Integrator};
 use glam::{Vec3, Vec4};
 use prepare::{PrefilterParams, PreparedPhoto};
 use rayon::prelude::*;
-use robust::{ModelTerms, PhotoCloud, RobustParams, SphereSamples, Surface, SurfaceMode, EVIDENCE_SIGMAS};
+use robust::{DepartureMode, ModelTerms, PhotoCloud, RobustParams, SphereSamples, Surface, SurfaceMode, EVIDENCE_SIGMAS};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -443,38 +443,78 @@ fn robust_search(
     let grid_samples: Vec<SphereSamples> =
         grid.par_iter().map(|&m| SphereSamples::render(integrator, sphere, base_cd, m, params)).collect();
     timings.insert("render".into(), ms_since(t));
+    // The evidence for a departure is read off the best fit of a plane-surface search without
+    // departures (what `evidence_fraction` was calibrated on); the estimate, where the evidence
+    // shows none, is the search on the surface the settings give the convex premise. That
+    // search comes first, and where its own residuals show no departing region at all, it
+    // stands without the evidence search: on 31 of the 46 dev captures, whose plane fits'
+    // evidence was at most 0.0045 (threshold 0.008), with the same estimates as before.
+    let evidence_of = |cloud: &PhotoCloud, p: &Profile| -> Result<(f32, f32)> {
+        let best = p.fits[p.chosen];
+        // The sphere at the estimate's m was rendered by the search already: the refitted
+        // vertex's, or a grid point's.
+        let rendered;
+        let at_best = match (&p.vertex_samples, grid.iter().position(|&m| m == best.roughness)) {
+            (Some(v), _) => v,
+            (None, Some(j)) => &grid_samples[j],
+            (None, None) => {
+                rendered = SphereSamples::render(integrator, sphere, base_cd, best.roughness, params);
+                &rendered
+            }
+        };
+        let theta = Vec4::new(best.diffuse_albedo[0], best.diffuse_albedo[1], best.diffuse_albedo[2], best.specular_albedo);
+        robust::departure_evidence(cloud, at_best, theta, EVIDENCE_SIGMAS, prepared)
+    };
+    let search = |cloud: &PhotoCloud| profile_search(cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
     let t = Instant::now();
-    let (mut fits, mut chosen, vertex_samples) = profile_search(&cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
+    let convex_surface = params.surface.surface(robust::Terms::default());
+    // Every fit forgives departures in `always` mode: the convex search would be thrown away.
+    let convex = if params.departures == DepartureMode::Always {
+        None
+    } else {
+        cloud.set_surface(convex_surface);
+        let p = search(&cloud);
+        let evidence = evidence_of(&cloud, &p)?;
+        Some((p, evidence))
+    };
     timings.insert("grid".into(), ms_since(t));
-    // Model only what the scene needs: the departures from the convex premise that the best
-    // fit's residuals show are forgiven, and the profile searched again.
+    // Model only what the scene needs: the departures from the convex premise that the
+    // evidence shows are forgiven, and the profile searched again.
     let t = Instant::now();
-    let best = fits[chosen];
-    // The sphere at the estimate's m was rendered by the search already: the refitted vertex's,
-    // or a grid point's.
-    let rendered;
-    let at_best = match (&vertex_samples, grid.iter().position(|&m| m == best.roughness)) {
-        (Some(v), _) => v,
-        (None, Some(j)) => &grid_samples[j],
-        (None, None) => {
-            rendered = SphereSamples::render(integrator, sphere, base_cd, best.roughness, params);
-            &rendered
+    let (convex, evidence) = match convex {
+        Some((p, e)) if convex_surface == Surface::Plane || e == (0.0, 0.0) || params.departures == DepartureMode::Never => (Some(p), e),
+        convex => {
+            cloud.set_surface(Surface::Plane);
+            let e = evidence_of(&cloud, &search(&cloud))?;
+            (convex.map(|c| c.0), e)
         }
     };
-    let theta = Vec4::new(best.diffuse_albedo[0], best.diffuse_albedo[1], best.diffuse_albedo[2], best.specular_albedo);
-    let terms = ModelTerms::from_evidence(robust::departure_evidence(&cloud, at_best, theta, EVIDENCE_SIGMAS, prepared)?, params.departures, params.evidence_fraction, params.surface);
-    if terms.any() || terms.surface() != Surface::Plane {
-        cloud.set_terms(terms.terms());
-        cloud.set_surface(terms.surface());
-        (fits, chosen, _) = profile_search(&cloud, &grid_samples, grid, d, integrator, sphere, base_cd, params);
-    }
+    let terms = ModelTerms::from_evidence(evidence, params.departures, params.evidence_fraction, params.surface);
+    let result = match convex {
+        Some(p) if !terms.any() => p,
+        _ => {
+            cloud.set_terms(terms.terms());
+            cloud.set_surface(terms.surface());
+            search(&cloud)
+        }
+    };
+    let (fits, chosen) = (result.fits, result.chosen);
     timings.insert("departures".into(), ms_since(t));
     Ok((fits, true, chosen, terms))
 }
 
+/// One profile search's result.
+struct Profile {
+    /// The fits over the grid and the refitted vertex.
+    fits: Vec<FitSample>,
+    /// Index of the estimate in `fits`.
+    chosen: usize,
+    /// The sphere rendered at the estimate's m when the estimate is the vertex.
+    vertex_samples: Option<SphereSamples>,
+}
+
 /// The profile of the loss over the roughness grid, the albedos fitted at each m (starting
-/// from the diffuse fit `d`), and the refitted parabola vertex; returns the fits, the index
-/// of the estimate among them and, when the estimate is the vertex, the sphere rendered there.
+/// from the diffuse fit `d`), and the refitted parabola vertex.
 #[allow(clippy::too_many_arguments)]
 fn profile_search(
     cloud: &PhotoCloud,
@@ -485,7 +525,7 @@ fn profile_search(
     sphere: &AnalysisSphere,
     base_cd: &[[f32; 3]],
     params: &RobustParams,
-) -> (Vec<FitSample>, usize, Option<SphereSamples>) {
+) -> Profile {
     use search::{fit_albedos, fit_albedos_from, parabola_vertex, scan_starts, AlbedoFit, PatternSearch};
     let pattern = |initial_step: f32| pattern_search(params, initial_step);
     let sample = fit_sample;
@@ -610,5 +650,5 @@ fn profile_search(
         chosen = fits.len() - 1;
         vertex_samples = Some(samples);
     }
-    (fits, chosen, vertex_samples)
+    Profile { fits, chosen, vertex_samples }
 }
