@@ -556,11 +556,22 @@ fn painted_shadow_is_detected_and_recorded() {
         }
     }
     let forgiven = auto(&shadowed);
-    assert_ne!(forgiven.brdf, never(&shadowed).brdf, "the shadowed render's estimate forgives the shadow");
+    let convex = never(&shadowed);
+    assert_ne!(forgiven.brdf, convex.brdf, "the shadowed render's estimate forgives the shadow");
     let terms = forgiven.model_terms.expect("terms");
     assert!(terms.shadowing.used, "{terms:?}");
     assert!(terms.shadowing.evidence > 3.0 * terms.shadowing.threshold, "{terms:?}");
     assert_eq!(terms.surface(), Surface::Plane, "{terms:?}");
+    // A threshold the shadow does not pass: the evidence between none and the threshold is
+    // read off a plane-surface fit (so it differs from the convex fit's, which `never`
+    // records), and the convex fit, no term chosen, is the estimate.
+    let mut settings = EstimatorSettings::preset(Method::Robust, Speed::Default);
+    settings.robust.evidence_fraction = 0.9;
+    let undecided = estimate(&shadowed, mask, None, integ, &settings, Path::new("painted")).expect("estimate");
+    let (plane_terms, convex_terms) = (undecided.model_terms.expect("terms"), convex.model_terms.expect("terms"));
+    assert!(!plane_terms.any(), "{plane_terms:?}");
+    assert_eq!(undecided.brdf, convex.brdf, "no term chosen: the convex fit stands");
+    assert!(convex_terms.shadowing.evidence > 0.0 && plane_terms.shadowing.evidence != convex_terms.shadowing.evidence, "plane {plane_terms:?}, convex {convex_terms:?}");
 }
 
 /// The highlight patches go to distinct bright lights, brightest first: two suns far apart get

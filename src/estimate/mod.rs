@@ -443,12 +443,14 @@ fn robust_search(
     let grid_samples: Vec<SphereSamples> =
         grid.par_iter().map(|&m| SphereSamples::render(integrator, sphere, base_cd, m, params)).collect();
     timings.insert("render".into(), ms_since(t));
-    // The evidence for a departure is read off the best fit of a plane-surface search without
-    // departures (what `evidence_fraction` was calibrated on); the estimate, where the evidence
-    // shows none, is the search on the surface the settings give the convex premise. That
-    // search comes first, and where its own residuals show no departing region at all, it
-    // stands without the evidence search: on 31 of the 46 dev captures, whose plane fits'
-    // evidence was at most 0.0045 (threshold 0.008), with the same estimates as before.
+    // The evidence for a departure was calibrated on the best fit of a plane-surface search
+    // without departures; the estimate, where the evidence shows none, is the search on the
+    // surface the settings give the convex premise. That search comes first, and its own
+    // evidence decides where it is clear: no departing region at all, or past the threshold.
+    // Only in between is the plane search run for the evidence. On the 46 dev captures this
+    // decided as the plane fit's evidence did (31 captures showed no region, 7 passed the
+    // threshold; their plane evidence was at most 0.0045, at least 0.0127, threshold 0.008)
+    // and every estimate was bit-identical to the plane-evidence-first search's.
     let evidence_of = |cloud: &PhotoCloud, p: &Profile| -> Result<(f32, f32)> {
         let best = p.fits[p.chosen];
         // The sphere at the estimate's m was rendered by the search already: the refitted
@@ -481,8 +483,9 @@ fn robust_search(
     // Model only what the scene needs: the departures from the convex premise that the
     // evidence shows are forgiven, and the profile searched again.
     let t = Instant::now();
+    let clear = |e: (f32, f32)| e == (0.0, 0.0) || e.0.max(e.1) > params.evidence_fraction;
     let (convex, evidence) = match convex {
-        Some((p, e)) if convex_surface == Surface::Plane || e == (0.0, 0.0) || params.departures == DepartureMode::Never => (Some(p), e),
+        Some((p, e)) if convex_surface == Surface::Plane || params.departures == DepartureMode::Never || clear(e) => (Some(p), e),
         convex => {
             cloud.set_surface(Surface::Plane);
             let e = evidence_of(&cloud, &search(&cloud))?;
