@@ -92,10 +92,25 @@ impl Probe {
 /// Direction for panorama coordinates (u, v) and yaw (radians), conventions.md.
 #[inline]
 pub fn direction_of(u: f32, v: f32, yaw: f32) -> Vec3 {
-    let theta = PI * v;
-    let phi = 2.0 * PI * (u - 0.5) - yaw;
-    let (st, ct) = theta.sin_cos();
-    let (sp, cp) = phi.sin_cos();
+    direction_from(polar_sin_cos(v), azimuth_sin_cos(u, yaw))
+}
+
+/// (sin, cos) of the polar angle (from +y) of panorama row coordinate `v`.
+#[inline]
+pub fn polar_sin_cos(v: f32) -> (f32, f32) {
+    (PI * v).sin_cos()
+}
+
+/// (sin, cos) of the azimuth of panorama column coordinate `u` at `yaw` (radians).
+#[inline]
+pub fn azimuth_sin_cos(u: f32, yaw: f32) -> (f32, f32) {
+    (2.0 * PI * (u - 0.5) - yaw).sin_cos()
+}
+
+/// The direction of [`direction_of`] from its polar and azimuthal (sin, cos): for grids of
+/// directions that share rows and columns, bit for bit the same.
+#[inline]
+pub fn direction_from((st, ct): (f32, f32), (sp, cp): (f32, f32)) -> Vec3 {
     Vec3::new(st * sp, ct, -st * cp)
 }
 

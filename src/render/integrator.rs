@@ -13,7 +13,7 @@
 
 use super::envmap::{band_solid_angle, Environment, Level};
 use crate::brdf::{schlick_parts, Lobe, MODEL_LOBE};
-use crate::probe::{direction_of, Probe};
+use crate::probe::{azimuth_sin_cos, direction_from, polar_sin_cos, Probe};
 use glam::Vec3;
 use std::f32::consts::PI;
 
@@ -354,15 +354,24 @@ fn half_and_fresnel(wi: Vec3) -> (Vec3, f32, f32) {
 }
 
 /// Directions and solid angles of an s x s grid of sub-samples of texel (col, row) of a
-/// `w x h` panorama.
+/// `w x h` panorama, row by row (`s` at most [`MAX_SUPERSAMPLE`]). The sines and cosines of
+/// each sub-row and sub-column are computed once (the same values as [`crate::probe::direction_of`] per
+/// sample): on sharp lobes, where every shaded normal sub-samples the texels near its
+/// mirror direction, they were a sixth of a render.
 fn sub_samples(col: usize, row: usize, w: usize, h: usize, s: usize, yaw: f32) -> impl Iterator<Item = (Vec3, f32)> {
+    let s = s.clamp(1, MAX_SUPERSAMPLE);
     let du = 1.0 / (w * s) as f32;
     let dv = 1.0 / (h * s) as f32;
+    let mut azimuth = [(0.0f32, 0.0f32); MAX_SUPERSAMPLE];
+    let mut polar = [((0.0f32, 0.0f32), 0.0f32); MAX_SUPERSAMPLE];
+    for i in 0..s {
+        azimuth[i] = azimuth_sin_cos(col as f32 / w as f32 + (i as f32 + 0.5) * du, yaw);
+        let v0 = row as f32 / h as f32 + i as f32 * dv;
+        polar[i] = (polar_sin_cos(v0 + 0.5 * dv), band_solid_angle(v0, v0 + dv, du));
+    }
     (0..s * s).map(move |k| {
         let (i, j) = (k % s, k / s);
-        let u = col as f32 / w as f32 + (i as f32 + 0.5) * du;
-        let v0 = row as f32 / h as f32 + j as f32 * dv;
-        (direction_of(u, v0 + 0.5 * dv, yaw), band_solid_angle(v0, v0 + dv, du))
+        (direction_from(polar[j].0, azimuth[i]), polar[j].1)
     })
 }
 
@@ -558,7 +567,30 @@ impl SpecularPlan<'_> {
 mod tests {
     use super::*;
     use crate::image::RgbImage;
+    use crate::probe::direction_of;
     use std::path::Path;
+
+    /// Bit for bit the samples of one `direction_of` and one `band_solid_angle` per sub-sample,
+    /// row by row, for every supersampling factor, with a yaw and at the poles' rows.
+    #[test]
+    fn sub_samples_are_the_per_sample_directions_and_solid_angles() {
+        let (w, h, yaw) = (64, 32, 0.7);
+        for s in 1..=MAX_SUPERSAMPLE {
+            for (col, row) in [(0, 0), (17, 9), (63, 31)] {
+                let (du, dv) = (1.0 / (w * s) as f32, 1.0 / (h * s) as f32);
+                let expected: Vec<(Vec3, f32)> = (0..s * s)
+                    .map(|k| {
+                        let (i, j) = (k % s, k / s);
+                        let u = col as f32 / w as f32 + (i as f32 + 0.5) * du;
+                        let v0 = row as f32 / h as f32 + j as f32 * dv;
+                        (direction_of(u, v0 + 0.5 * dv, yaw), band_solid_angle(v0, v0 + dv, du))
+                    })
+                    .collect();
+                let got: Vec<(Vec3, f32)> = sub_samples(col, row, w, h, s, yaw).collect();
+                assert_eq!(got, expected, "s {s}, texel ({col}, {row})");
+            }
+        }
+    }
 
     /// A sky brighter towards the zenith, a coloured band and a small sun.
     fn probe() -> Probe {
