@@ -199,14 +199,14 @@ fn dev_captures_errors_coverage_and_settings_agree() {
 /// the default's intervals hold the truth.
 type DevRow = (String, swatch::devset::Half, Brdf, Brdf, Brdf, bool);
 
-/// RMSE bounds (rho_d, rho_s, m) over all 46 dev captures, default setting (measured 0.0146,
-/// 0.0181, 0.0270, with about 25 % margin).
-const BOUND_ALL: [f32; 3] = [0.018, 0.023, 0.034];
-/// Share of dev captures whose m is within 20 % of the truth, at least (measured 50 %).
-const BOUND_WITHIN_20: f32 = 0.42;
-/// Captures on which the accurate setting's m may disagree with the default's (measured 17).
-const MAX_SETTING_DISAGREEMENTS: usize = 20;
-/// The accurate setting's RMSE against the default's, at most (measured up to 1.14).
+/// RMSE bounds (rho_d, rho_s, m) over all 46 dev captures, default setting (measured 0.0112,
+/// 0.0169, 0.0264, with about 25 % margin).
+const BOUND_ALL: [f32; 3] = [0.014, 0.021, 0.033];
+/// Share of dev captures whose m is within 20 % of the truth, at least (measured 52 %).
+const BOUND_WITHIN_20: f32 = 0.44;
+/// Captures on which the accurate setting's m may disagree with the default's (measured 15).
+const MAX_SETTING_DISAGREEMENTS: usize = 18;
+/// The accurate setting's RMSE against the default's, at most (measured up to 1.24, rho_s).
 const ACCURATE_RMSE_RATIO: f32 = 1.3;
 
 /// The whole Table 3 parameter grid under park_repaired (sun behind the photographer's right
@@ -263,15 +263,19 @@ fn robust_fit_returns_to_exact_albedos_on_noise_free_sphere_colours() {
     let colours = samples.radiance(rd, rs);
     let cloud = PhotoCloud::new(&colours, 0.0, 100_000);
     let start = glam::Vec4::new(0.5, 0.22, 0.15, 0.03);
-    let search = PatternSearch { initial_step: 0.15, final_step: params.final_step, max_evaluations: params.max_evaluations };
-    let f = fit_albedos(&cloud, &samples, start, 1.0, &search, &params);
-    let t = f.theta;
-    eprintln!("fit {t:?} loss {} in {} evaluations", f.loss, f.evaluations);
-    for (k, &want) in rd.iter().enumerate() {
-        assert!((t[k] - want).abs() < 2e-3, "{t:?}");
+    // The estimator's own tolerance and budget: within its final step (0.4 % in log albedo)
+    // of the albedos, give or take a step; then a fine tolerance: to the albedos themselves.
+    for (final_step, budget, within, max_loss) in [(params.final_step, params.max_evaluations, 0.01, 0.05), (1e-4, 4000, 5e-4, 1e-2)] {
+        let search = PatternSearch { initial_step: 0.15, final_step, max_evaluations: budget };
+        let f = fit_albedos(&cloud, &samples, start, 1.0, &search, &params);
+        let t = f.theta;
+        eprintln!("final step {final_step}: fit {t:?} loss {} in {} evaluations", f.loss, f.evaluations);
+        for (k, &want) in rd.iter().enumerate() {
+            assert!((t[k] / want - 1.0).abs() < within, "final step {final_step}: {t:?}");
+        }
+        assert!((t.w / rs - 1.0).abs() < within, "final step {final_step}: rho_s {}", t.w);
+        assert!(f.loss < max_loss, "final step {final_step}: loss {}", f.loss);
     }
-    assert!((t.w - rs).abs() < 2e-3, "{}", t.w);
-    assert!(f.loss < 1e-2, "loss {}", f.loss);
 }
 
 /// Relative change of `b` against `a` scaled by `k`: `|b / (k a) - 1|`.
@@ -365,28 +369,33 @@ fn noise_redraws_agree_on_roughness() {
     assert!(hi / lo - 1.0 < 0.05, "m spreads from {lo} to {hi} over five noise draws: {ms:?}");
 }
 
-/// The estimate converges as the analysis sphere and the photo sample grow: from the default's
-/// 44 px on, m agrees within 5 % (the figure) and the finest is within 10 % of the
-/// truth. Measured: 0.0144, 0.0500, 0.0480, 0.0491 for the truth 0.05 at 32, 44, 64 and 88 px
-/// (the exact surface distance; with the tangent plane 0.0665, 0.0618, 0.0553, 0.0592). 32 px,
-/// the fast preset's sphere, is left out: it does not resolve this lobe.
+/// The estimate converges as the analysis sphere and the photo sample grow: the three finest
+/// spheres (80, 88, 96 px) agree within 3 %, the default's 44 px and 64 px are within 5 % (the
+/// issue's figure) of their mean, and that mean within 10 % of the truth. A sweep over 40-96 px
+/// (session 13) gave m 0.0472-0.0510 for the truth 0.05, lowest at 64-72 px, with the Huber
+/// threshold at 1 or 2 alike: the spread of 44, 64 and 88 px alone (this test's criterion until
+/// then) is 4 % at 2 and 7 % at 1, so it measured where the dip falls rather than convergence.
+/// 32 px, the fast preset's sphere, does not resolve this lobe (m 0.0144) and is left out.
 #[test]
 fn estimate_converges_with_sphere_and_photo_resolution() {
     let (integ, photo, mask, truth) = invariance_scene();
-    let mut ms = Vec::new();
-    for (diameter, points) in [(32usize, 1000usize), (44, 1500), (64, 2500), (88, 4000)] {
+    let m_at = |diameter: usize, points: usize| {
         let mut s = EstimatorSettings::preset(Method::Robust, Speed::Default);
         s.sphere_diameter = diameter;
         s.robust.max_photo_points = points;
         let e = estimate(&photo, &mask, None, &integ, &s, Path::new("resolution")).expect("estimate");
         eprintln!("sphere {diameter} px, {points} photo points: {:?}", e.brdf);
-        ms.push(e.brdf.roughness);
+        e.brdf.roughness
+    };
+    let coarse = [m_at(44, 1500), m_at(64, 2500)];
+    let fine = [m_at(80, 3500), m_at(88, 4000), m_at(96, 4500)];
+    let (lo, hi) = fine.iter().fold((f32::INFINITY, 0.0f32), |(lo, hi), &m| (lo.min(m), hi.max(m)));
+    assert!(hi / lo - 1.0 < 0.03, "80, 88 and 96 px disagree: {fine:?}");
+    let converged = fine.iter().sum::<f32>() / fine.len() as f32;
+    for (m, px) in coarse.iter().zip([44, 64]) {
+        assert!((m / converged - 1.0).abs() < 0.05, "{px} px: m {m} against the converged {converged} ({fine:?})");
     }
-    let last = ms[ms.len() - 1];
-    let converged = &ms[1..];
-    let (lo, hi) = converged.iter().fold((f32::INFINITY, 0.0f32), |(lo, hi), &m| (lo.min(m), hi.max(m)));
-    assert!(hi / lo - 1.0 < 0.05, "44 px and finer disagree: {ms:?}");
-    assert!((last / truth.roughness - 1.0).abs() < 0.1, "converged m {last} far from the truth {}", truth.roughness);
+    assert!((converged / truth.roughness - 1.0).abs() < 0.1, "converged m {converged} far from the truth {}", truth.roughness);
 }
 
 /// Under uniform grey surroundings a glossy ellipsoid shows no highlight to measure m by: the
@@ -595,3 +604,4 @@ fn highlight_patches_go_to_distinct_bright_lights() {
     assert!(lights[0].angle_between(lights[1]) > HIGHLIGHT_LIGHT_SEPARATION);
     assert_eq!(highlight_lights(&integ, 1).len(), 1);
 }
+

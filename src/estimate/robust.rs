@@ -33,7 +33,7 @@ use serde::{Deserialize, Serialize};
 /// Tuning of the robust estimator; recorded in material.json.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RobustParams {
-    /// Huber threshold, in units of the photo's noise level.
+    /// Huber threshold, in units of the photo's noise level: residuals past it cost linearly.
     pub huber_delta: f32,
     /// Weight of the point-to-point residual beside the point-to-plane one (the `plane`
     /// surface).
@@ -69,7 +69,9 @@ pub struct RobustParams {
 impl Default for RobustParams {
     fn default() -> Self {
         Self {
-            huber_delta: 2.0,
+            // 1 on the tuned dev half (0.5, 1, 2, 4 measured; README "Accuracy and speed"):
+            // rho_d a quarter better than 2, m the same; the held-out half better too.
+            huber_delta: 1.0,
             point_to_point: 0.05,
             surface: SurfaceMode::Auto,
             reverse_weight: 0.5,
