@@ -94,11 +94,15 @@ impl EstimatorSettings {
         // took m to 0.0144 for 0.05 (tests/estimate.rs, resolution) and rho_d 10 % low on the
         // sample; fast keeps the plane, and its single profile search.
         let surface = if speed == Speed::Fast { SurfaceMode::Plane } else { SurfaceMode::Auto };
+        // Fast keeps the Huber threshold of 2 noise levels: at 1 its tuned-half m RMSE went
+        // 0.0295 -> 0.0358 and its intervals held the truth on 75 % instead of 86 % (README).
+        let huber_delta = if speed == Speed::Fast { 2.0 } else { RobustParams::default().huber_delta };
         let robust = RobustParams {
             final_step,
             max_photo_points: photo_points,
             anchor_starts,
             surface,
+            huber_delta,
             ..RobustParams::default()
         };
         Self {
