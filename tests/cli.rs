@@ -328,7 +328,7 @@ fn a_polygon_region_of_interest_works_like_a_mask() {
     let (brdf, brdf_masked) = (&material(&out)["brdf"], &material(&out_masked)["brdf"]);
     assert_eq!(brdf, brdf_masked, "polygon and mask file of the same region");
     let rd = brdf["diffuse_albedo"][0].as_f64().unwrap();
-    // The octagon leaves the highlight's peak out (rho_s comes out ~0): measured 0.461 for 0.5.
+    // The octagon leaves the highlight's peak out (rho_s comes out ~0): measured 0.477 for 0.5.
     assert!((rd - 0.5).abs() < 0.06, "rho_d red {rd}");
     std::fs::write(cap.join("capture.toml"), "[exemplar]\npolygon = [[1, 2], [3, 4]]\n[probe]\nkind = \"equirect\"\n").unwrap();
     assert_fails(&swatch(&["estimate", cap.to_str().unwrap(), "--out", out.to_str().unwrap()]), &["capture.toml", "three"]);
