@@ -69,7 +69,7 @@ pub struct RobustParams {
 impl Default for RobustParams {
     fn default() -> Self {
         Self {
-            // 1 on the tuned dev half (0.5, 1, 2, 4 measured; README "Accuracy and speed"):
+            // 1 on the tuned dev half (0.5, 1, 1.5, 2, 4 measured; README "Accuracy and speed"):
             // rho_d a quarter better than 2, m the same; the held-out half better too.
             huber_delta: 1.0,
             point_to_point: 0.05,
