@@ -18,6 +18,14 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// A capture folder `cap` holding copies of these files of the bundled sample capture.
+fn sample_copy(cap: &Path, files: &[&str]) {
+    std::fs::create_dir_all(cap).unwrap();
+    for f in files {
+        std::fs::copy(sample().join(f), cap.join(f)).unwrap();
+    }
+}
+
 fn material(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("material.json")).expect("material.json")).expect("json")
 }
@@ -231,10 +239,7 @@ fn negative_probe_texels_are_clamped_with_a_warning() {
 fn capture_toml_mistakes_name_the_key_and_line() {
     let dir = scratch("cli_toml");
     let cap = dir.join("cap");
-    std::fs::create_dir_all(&cap).unwrap();
-    for f in ["exemplar.exr", "mask.png", "probe.exr"] {
-        std::fs::copy(sample().join(f), cap.join(f)).unwrap();
-    }
+    sample_copy(&cap, &["exemplar.exr", "mask.png", "probe.exr"]);
     std::fs::write(cap.join("capture.toml"), "[exemplar]\nroi = \"mask.png\"\n\n[probe]\nkind = \"equirect\"\nyaw_degs = 10.0\n").unwrap();
     let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("pkg").to_str().unwrap()]);
     assert_fails(&o, &["capture.toml", "line 6", "yaw_degs"]);
@@ -302,36 +307,32 @@ fn a_polygon_region_of_interest_works_like_a_mask() {
     assert!((tri.count() as f64 - 20_000.0).abs() < 250.0, "triangle area {}", tri.count());
 
     let dir = scratch("cli_polygon");
-    let cap = dir.join("cap");
-    std::fs::create_dir_all(&cap).unwrap();
-    for f in ["exemplar.exr", "probe.exr"] {
-        std::fs::copy(sample().join(f), cap.join(f)).unwrap();
-    }
+    // The fast estimate's brdf for the sample's photo and probe with this `[exemplar]` table.
+    let brdf_with = |name: &str, exemplar: &str| {
+        let cap = dir.join(name);
+        sample_copy(&cap, &["exemplar.exr", "probe.exr"]);
+        std::fs::write(cap.join("capture.toml"), format!("[exemplar]\n{exemplar}\n\n[probe]\nkind = \"equirect\"\n")).unwrap();
+        let out = dir.join(format!("{name}_pkg"));
+        let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", out.to_str().unwrap(), "--speed", "fast"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        material(&out)["brdf"].clone()
+    };
     // The sample ellipsoid's interior, as an octagon well inside its outline; the same region
     // as a mask file must give the same material.
     let octagon = [[80.0, 90.0], [128.0, 70.0], [176.0, 90.0], [196.0, 128.0], [176.0, 166.0], [128.0, 186.0], [80.0, 166.0], [60.0, 128.0]];
     let points: Vec<String> = octagon.iter().map(|[x, y]| format!("[{x}, {y}]")).collect();
-    std::fs::write(cap.join("capture.toml"), format!("[exemplar]\npolygon = [{}]\n\n[probe]\nkind = \"equirect\"\n", points.join(", "))).unwrap();
-    let out = dir.join("pkg");
-    let o = swatch(&["estimate", cap.to_str().unwrap(), "--out", out.to_str().unwrap(), "--speed", "fast"]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let brdf = brdf_with("cap", &format!("polygon = [{}]", points.join(", ")));
     let masked = dir.join("masked");
     std::fs::create_dir_all(&masked).unwrap();
-    for f in ["exemplar.exr", "probe.exr"] {
-        std::fs::copy(sample().join(f), masked.join(f)).unwrap();
-    }
     swatch::io::write_mask_png(&masked.join("mask.png"), &swatch::image::Mask::from_polygon(256, 256, &octagon)).unwrap();
-    std::fs::write(masked.join("capture.toml"), "[exemplar]\nroi = \"mask.png\"\n\n[probe]\nkind = \"equirect\"\n").unwrap();
-    let out_masked = dir.join("pkg_masked");
-    let o = swatch(&["estimate", masked.to_str().unwrap(), "--out", out_masked.to_str().unwrap(), "--speed", "fast"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let (brdf, brdf_masked) = (&material(&out)["brdf"], &material(&out_masked)["brdf"]);
+    let brdf_masked = brdf_with("masked", "roi = \"mask.png\"");
     assert_eq!(brdf, brdf_masked, "polygon and mask file of the same region");
     let rd = brdf["diffuse_albedo"][0].as_f64().unwrap();
     // The octagon leaves the highlight's peak out (rho_s comes out ~0): measured 0.477 for 0.5.
     assert!((rd - 0.5).abs() < 0.06, "rho_d red {rd}");
+    let cap = dir.join("cap");
     std::fs::write(cap.join("capture.toml"), "[exemplar]\npolygon = [[1, 2], [3, 4]]\n[probe]\nkind = \"equirect\"\n").unwrap();
-    assert_fails(&swatch(&["estimate", cap.to_str().unwrap(), "--out", out.to_str().unwrap()]), &["capture.toml", "three"]);
+    assert_fails(&swatch(&["estimate", cap.to_str().unwrap(), "--out", dir.join("cap_pkg").to_str().unwrap()]), &["capture.toml", "three"]);
 }
 
 /// `make demo` / `make test` run the binary cargo built, wherever CARGO_TARGET_DIR puts it
@@ -369,10 +370,7 @@ fn poison_headers_give_a_clear_error_from_process_and_estimate_not_an_abort() {
     let dir = scratch("cli_poison");
     let merged = |name: &str| {
         let cap = dir.join(name);
-        std::fs::create_dir_all(&cap).unwrap();
-        for f in ["exemplar.exr", "mask.png", "probe.exr", "capture.toml"] {
-            std::fs::copy(sample().join(f), cap.join(f)).unwrap();
-        }
+        sample_copy(&cap, &["exemplar.exr", "mask.png", "probe.exr", "capture.toml"]);
         cap
     };
     let exr = merged("poison_exr");

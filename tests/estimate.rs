@@ -278,6 +278,12 @@ fn robust_fit_returns_to_exact_albedos_on_noise_free_sphere_colours() {
     }
 }
 
+/// Relative spread of positive values: largest / smallest - 1.
+fn spread(xs: &[f32]) -> f32 {
+    let (lo, hi) = xs.iter().fold((f32::INFINITY, 0.0f32), |(lo, hi), &x| (lo.min(x), hi.max(x)));
+    hi / lo - 1.0
+}
+
 /// Relative change of `b` against `a` scaled by `k`: `|b / (k a) - 1|`.
 fn rel(a: f32, b: f32, k: f32) -> f32 {
     (b / (k * a) - 1.0).abs()
@@ -364,9 +370,8 @@ fn noise_redraws_agree_on_roughness() {
             default_estimate(&p, &mask, &integ).brdf.roughness
         })
         .collect();
-    let (lo, hi) = ms.iter().fold((f32::INFINITY, 0.0f32), |(a, b), &m| (a.min(m), b.max(m)));
     eprintln!("m over five noise draws: {ms:?}");
-    assert!(hi / lo - 1.0 < 0.05, "m spreads from {lo} to {hi} over five noise draws: {ms:?}");
+    assert!(spread(&ms) < 0.05, "m spreads by {} over five noise draws: {ms:?}", spread(&ms));
 }
 
 /// The estimate converges as the analysis sphere and the photo sample grow: the three finest
@@ -389,8 +394,7 @@ fn estimate_converges_with_sphere_and_photo_resolution() {
     };
     let coarse = [m_at(44, 1500), m_at(64, 2500)];
     let fine = [m_at(80, 3500), m_at(88, 4000), m_at(96, 4500)];
-    let (lo, hi) = fine.iter().fold((f32::INFINITY, 0.0f32), |(lo, hi), &m| (lo.min(m), hi.max(m)));
-    assert!(hi / lo - 1.0 < 0.03, "80, 88 and 96 px disagree: {fine:?}");
+    assert!(spread(&fine) < 0.03, "80, 88 and 96 px disagree: {fine:?}");
     let converged = fine.iter().sum::<f32>() / fine.len() as f32;
     for (m, px) in coarse.iter().zip([44, 64]) {
         assert!((m / converged - 1.0).abs() < 0.05, "{px} px: m {m} against the converged {converged} ({fine:?})");
