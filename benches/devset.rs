@@ -222,8 +222,8 @@ fn main() {
         println!("skipped: no dev captures under {} (the dev set lives in ../shared)", args.data.display());
         return;
     }
-    // Per setting: (estimate, truth, half, ms).
-    let mut results: Vec<Vec<(Brdf, Brdf, Half, f64)>> = vec![Vec::new(); args.settings.len()];
+    // Per setting: (estimate, truth, half, ms, whether the estimate warned it is poorly determined).
+    let mut results: Vec<Vec<(Brdf, Brdf, Half, f64, bool)>> = vec![Vec::new(); args.settings.len()];
     // Per setting: (half, truth inside the 90 % intervals, profile rise needed to reach the true m).
     let mut coverage: Vec<Vec<(Half, bool, f32)>> = vec![Vec::new(); args.settings.len()];
     // On a terminal, a bar over the captures x settings (stderr; the table goes to stdout).
@@ -278,6 +278,7 @@ fn main() {
                         let line = serde_json::json!({
                             "name": name, "setting": label(method, speed), "half": format!("{:?}", cap.half),
                             "truth": cap.truth, "estimate": est.brdf, "fits": est.fits, "model_terms": est.model_terms,
+                            "uncertainty": est.uncertainty, "warned": devset::warns_poorly_determined(&est),
                         });
                         if let Ok(mut f) = std::fs::OpenOptions::new().create(true).append(true).open(path) {
                             let _ = writeln!(f, "{line}");
@@ -296,7 +297,7 @@ fn main() {
                     if args.diagnose {
                         diagnose(&cap, &integ, &s, &est.brdf, est.model_terms.as_ref());
                     }
-                    results[si].push((b, t, cap.half, ms));
+                    results[si].push((b, t, cap.half, ms, devset::warns_poorly_determined(&est)));
                 }
                 Err(e) => pb.suspend(|| println!("{name:<34} {:<16} failed: {e}", label(method, speed))),
             }
@@ -330,6 +331,13 @@ fn main() {
             };
             let summary = ErrorSummary::of(&pairs);
             println!("{:<16} {:<9} {:>8.0}  {summary}{covered}", label(method, speed), name, ms);
+            // What a user who heeds the estimator's warnings gets, and what the warnings caught.
+            for (warned, which) in [(false, "no warning"), (true, "warned")] {
+                let part: Vec<(Brdf, Brdf)> = rows.iter().filter(|r| r.4 == warned).map(|r| (r.0, r.1)).collect();
+                if !part.is_empty() {
+                    println!("{:<16} {:<9} {:>8}    {which}: {}", "", "", "", ErrorSummary::of(&part));
+                }
+            }
             if half.is_some() {
                 points.push(PlotPoint { setting: label(method, speed), held_out: half == Some(Half::HeldOut), ms, summary });
             }

@@ -4,6 +4,7 @@
 
 use crate::brdf::Brdf;
 use crate::error::{Error, Result};
+use crate::estimate::{uncertainty, Estimate, ROUGHNESS_RANGE};
 use crate::image::{Mask, RgbImage};
 use crate::probe::{load_probe, Probe, ProbeLayout};
 use std::path::{Path, PathBuf};
@@ -87,6 +88,15 @@ pub fn load(dir: &Path) -> Result<DevCapture> {
         dir: dir.to_path_buf(),
         name,
     })
+}
+
+/// Whether the estimate tells its user not to trust it: a parameter its 90 % interval leaves
+/// poorly determined (`uncertainty::warnings`: an m interval wider than a factor of two, a rho_s
+/// interval reaching 0) or no highlight seen; an estimate without intervals (the paper
+/// method's) never does. The dev-set figures are also reported over the captures without such
+/// a warning: what a user who heeds the warnings gets.
+pub fn warns_poorly_determined(est: &Estimate) -> bool {
+    !est.highlight_observed || est.uncertainty.as_ref().is_some_and(|u| !uncertainty::warnings(u, ROUGHNESS_RANGE).is_empty())
 }
 
 /// Error figures over a set of (estimate, truth) pairs: RMSE of rho_d (all channels pooled),

@@ -160,7 +160,7 @@ fn dev_captures_errors_coverage_and_settings_agree() {
             && u.roughness.contains(t.roughness);
         report(&cap.name, &d.brdf, &t);
         eprintln!("    accurate m {:.4}; {u}; truth inside: {covered}", a.brdf.roughness);
-        rows.push((cap.name, cap.half, d.brdf, a.brdf, t, covered));
+        rows.push((cap.name, cap.half, d.brdf, a.brdf, t, covered, devset::warns_poorly_determined(&d)));
     }
     let summary = |half: Option<Half>, pick: &dyn Fn(&DevRow) -> (Brdf, Brdf)| {
         let pairs: Vec<(Brdf, Brdf)> = rows.iter().filter(|r| half.is_none_or(|h| r.1 == h)).map(pick).collect();
@@ -173,6 +173,18 @@ fn dev_captures_errors_coverage_and_settings_agree() {
     let coverage = rows.iter().filter(|r| r.5).count() as f32 / rows.len() as f32;
     eprintln!("default, all:      {all}\ndefault, tuned:    {tuned}\ndefault, held-out: {held}\naccurate, all:     {acc}");
     eprintln!("90 % intervals hold the truth on {:.0} % of captures", 100.0 * coverage);
+    // What the warnings tell a user: most estimates warn (their intervals are wide), and an
+    // estimate that does not warn must be a good one (measured: 2 of 46, m within 20 %).
+    let part = |warned: bool| ErrorSummary::of(&rows.iter().filter(|r| r.6 == warned).map(|r| (r.2, r.4)).collect::<Vec<_>>());
+    eprintln!("default, no warning: {}\ndefault, warned:     {}", part(false), part(true));
+    for r in rows.iter().filter(|r| !r.6) {
+        let (e, t) = (r.2, r.4);
+        assert!(
+            (e.roughness / t.roughness - 1.0).abs() < QUIET_ROUGHNESS_TOLERANCE && (e.specular_albedo - t.specular_albedo).abs() < QUIET_SPECULAR_TOLERANCE,
+            "{}: no warning, but m {} for {} and rho_s {} for {}",
+            r.0, e.roughness, t.roughness, e.specular_albedo, t.specular_albedo
+        );
+    }
     // Bounds: the measured figures (README) with a margin for platform differences.
     assert!(all.rmse_diffuse < BOUND_ALL[0], "{all}");
     assert!(all.rmse_specular < BOUND_ALL[1], "{all}");
@@ -196,12 +208,17 @@ fn dev_captures_errors_coverage_and_settings_agree() {
 }
 
 /// One dev capture's result: name, half, default estimate, accurate estimate, truth, whether
-/// the default's intervals hold the truth.
-type DevRow = (String, swatch::devset::Half, Brdf, Brdf, Brdf, bool);
+/// the default's intervals hold the truth, whether the default warned it is poorly determined.
+type DevRow = (String, swatch::devset::Half, Brdf, Brdf, Brdf, bool, bool);
 
 /// RMSE bounds (rho_d, rho_s, m) over all 46 dev captures, default setting (measured 0.0112,
 /// 0.0169, 0.0264, with about 25 % margin).
 const BOUND_ALL: [f32; 3] = [0.014, 0.021, 0.033];
+/// An estimate without a poorly-determined warning has m within this share of the truth
+/// (measured: the two such dev captures within 20 %).
+const QUIET_ROUGHNESS_TOLERANCE: f32 = 0.25;
+/// ... and rho_s within this of the truth (measured 0.0010 and 0.0055).
+const QUIET_SPECULAR_TOLERANCE: f32 = 0.01;
 /// Share of dev captures whose m is within 20 % of the truth, at least (measured 52 %).
 const BOUND_WITHIN_20: f32 = 0.44;
 /// Captures on which the accurate setting's m may disagree with the default's (measured 15).
