@@ -211,6 +211,10 @@ fn profile_rise_at(fits: &[swatch::estimate::FitSample], m: f32) -> f32 {
     l / min.max(1e-12) - 1.0
 }
 
+/// One capture's result under one setting: estimate, truth, half, ms, whether the estimate
+/// warned that it is poorly determined.
+type Outcome = (Brdf, Brdf, Half, f64, bool);
+
 fn label(m: Method, s: Speed) -> String {
     format!("{m:?}/{s:?}").to_lowercase()
 }
@@ -222,8 +226,8 @@ fn main() {
         println!("skipped: no dev captures under {} (the dev set lives in ../shared)", args.data.display());
         return;
     }
-    // Per setting: (estimate, truth, half, ms, whether the estimate warned it is poorly determined).
-    let mut results: Vec<Vec<(Brdf, Brdf, Half, f64, bool)>> = vec![Vec::new(); args.settings.len()];
+    // Per setting, per capture.
+    let mut results: Vec<Vec<Outcome>> = vec![Vec::new(); args.settings.len()];
     // Per setting: (half, truth inside the 90 % intervals, profile rise needed to reach the true m).
     let mut coverage: Vec<Vec<(Half, bool, f32)>> = vec![Vec::new(); args.settings.len()];
     // On a terminal, a bar over the captures x settings (stderr; the table goes to stdout).
