@@ -263,6 +263,7 @@ fn main() {
             let ms = t0.elapsed().as_secs_f64() * 1e3;
             match r {
                 Ok(est) => {
+                    let warned = devset::warns_poorly_determined(&est);
                     let mut b = est.brdf;
                     // Report against the truth of the unscaled capture, albedos rescaled.
                     b.diffuse_albedo = b.diffuse_albedo.map(|x| x / args.scale);
@@ -282,7 +283,7 @@ fn main() {
                         let line = serde_json::json!({
                             "name": name, "setting": label(method, speed), "half": format!("{:?}", cap.half),
                             "truth": cap.truth, "estimate": est.brdf, "fits": est.fits, "model_terms": est.model_terms,
-                            "uncertainty": est.uncertainty, "warned": devset::warns_poorly_determined(&est),
+                            "uncertainty": est.uncertainty, "warned": warned,
                         });
                         if let Ok(mut f) = std::fs::OpenOptions::new().create(true).append(true).open(path) {
                             let _ = writeln!(f, "{line}");
@@ -301,7 +302,7 @@ fn main() {
                     if args.diagnose {
                         diagnose(&cap, &integ, &s, &est.brdf, est.model_terms.as_ref());
                     }
-                    results[si].push((b, t, cap.half, ms, devset::warns_poorly_determined(&est)));
+                    results[si].push((b, t, cap.half, ms, warned));
                 }
                 Err(e) => pb.suspend(|| println!("{name:<34} {:<16} failed: {e}", label(method, speed))),
             }
